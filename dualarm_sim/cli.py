@@ -1,0 +1,198 @@
+"""The ``dualarm`` command: run scenarios, inspect the model, list what ships.
+
+Exit status: 0 when a run completes or diverges (the summary's status says which), 2 for bad
+input (one line naming the field), 130 for Ctrl-C (files are still written), 1 for internal
+errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dualarm_sim.scenario import DEFAULT_SCENARIO, ScenarioError, list_scenarios, load_scenario
+
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def _console() -> Any:
+    from rich.console import Console
+
+    return Console(stderr=False, highlight=False)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """Print the model's key facts for a scenario (default: the default scenario)."""
+    import mujoco
+
+    from dualarm_sim.build import scene_params
+    from dualarm_sim.kinematics import site_jacobian
+    from dualarm_sim.scene import build_scene
+
+    scenario = load_scenario(args.scenario or DEFAULT_SCENARIO, args.set)
+    scene = build_scene(scene_params(scenario))
+    m, p = scene.model, scene.params
+    data = scene.make_data()
+    out = _console()
+    out.print(
+        f"[bold]dualarm-sim model[/bold] (scenario {scenario.name}, MuJoCo {mujoco.__version__})"
+    )
+    out.print(f"  nq = {m.nq}, nv = {m.nv}, nu = {m.nu}, bodies = {m.nbody}, tendons = {m.ntendon}")
+    out.print(
+        f"  integrator {p.integrator}, timestep {p.timestep:g} s, gravity {p.gravity:g} m/s^2"
+    )
+    out.print(
+        f"  sensor spring: ks = {p.ks:g} N/m, kr = {p.kr:g} N m/rad "
+        f"(7 tendons: k_c = {p.spring_k_centre:.6g} N/m, k_o = {p.spring_k_offset:.6g} N/m, "
+        f"r = {p.spring_radius:.4g} m)"
+    )
+    out.print(
+        f"  load: {p.load_mass:g} kg bar, {p.load_length:g} m long, radius {p.load_radius:g} m; "
+        f"bases {p.base_distance:g} m apart"
+    )
+    for arm in scene.arms:
+        mass = float(m.body_subtreemass[arm.body_ids[0]])
+        J = site_jacobian(m, data, arm.tool_site)[:, arm.dof_adr]
+        sv = np.linalg.svd(J, compute_uv=False)
+        out.print(
+            f"  {arm.name:8s}: moving mass {mass:.3f} kg (incl. load for the leader), "
+            f"q_home = {np.round(data.qpos[arm.qpos_adr], 4).tolist()} rad"
+        )
+        out.print(
+            f"            tool at {np.round(data.site_xpos[arm.tool_site], 4).tolist()} m, "
+            f"sigma_min(J) = {sv[-1]:.4f}, manipulability sqrt(det(J J^T)) = {np.prod(sv):.4g}, "
+            f"torque limits {arm.torque_limit.tolist()} N m"
+        )
+    return EXIT_OK
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    """List the shipped scenarios with their one-line descriptions."""
+    from rich.table import Table
+
+    table = Table("scenario", "description", box=None)
+    for name, description in list_scenarios():
+        table.add_row(name, description)
+    _console().print(table)
+    return EXIT_OK
+
+
+def _summary_table(summary: dict[str, Any]) -> Any:
+    from rich.table import Table
+
+    table = Table(show_header=False, box=None)
+    colour = {"certified": "green", "violated": "red", "diverged": "red"}.get(
+        summary["verdict"], "yellow"
+    )
+    table.add_row("verdict", f"[bold {colour}]{summary['verdict']}[/]")
+    keys = (
+        "status", "scenario", "strategy", "mode", "integrator", "timestep", "sim_time_s",
+        "wall_time_s", "V0", "V_end", "max_dVdt", "first_violation_s", "audit_residual_rel_rms",
+        "audit_tolerance", "V_hessian_min_eig", "converged_at_s", "final_internal_force_N",
+        "final_position_error_m", "saturated_steps", "diverged_at_s", "divergence_reason",
+    )  # fmt: skip
+    for key in keys:
+        value = summary.get(key)
+        if isinstance(value, float):
+            value = f"{value:.6g}"
+        elif isinstance(value, dict):
+            value = ", ".join(f"{k} {v:.3g}" for k, v in value.items())
+        table.add_row(key, str(value))
+    return table
+
+
+def _make_sinks(args: argparse.Namespace) -> Callable[..., Any] | None:
+    from dualarm_sim.sinks import make_recorder
+
+    def sinks(setup: Any, run_dir: Path) -> Any:
+        return make_recorder(setup, run_dir, rerun=args.rerun, mcap=not args.no_mcap)
+
+    return sinks
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Run a scenario; write summary.json, scenario.toml, model.xml (and logs) to the run dir."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from dualarm_sim.runner import run
+
+    scenario = load_scenario(args.scenario or DEFAULT_SCENARIO, args.set)
+    out = _console()
+    with Progress(
+        TextColumn(f"{scenario.name}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
+        TimeRemainingColumn(), console=out, transient=True, disable=args.quiet,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("run", total=None)
+
+        def progress(step: int, total: int) -> None:
+            bar.update(task, completed=step, total=total)
+
+        result = run(
+            scenario,
+            out_dir=Path(args.out) if args.out else None,
+            sinks=_make_sinks(args),
+            progress=progress,
+        )
+    out.print(_summary_table(result.summary))
+    out.print(f"run directory: {result.run_dir}")
+    return EXIT_INTERRUPTED if result.summary["status"] == "interrupted" else EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dualarm", description="MuJoCo testbed for two cooperating 6-DOF arms."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def add_scenario_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "scenario", nargs="?", help=f"shipped name or .toml path (default {DEFAULT_SCENARIO})"
+        )
+        p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                       help="override a scenario field, e.g. --set controller.kp=2000 (repeatable)")  # fmt: skip
+
+    p_run = sub.add_parser("run", help="run a scenario")
+    add_scenario_args(p_run)
+    p_run.add_argument("--out", help="run directory (default logs/<scenario>/<UTC time>/)")
+    p_run.add_argument("--rerun", choices=("save", "spawn", "off"), default=None,
+                       help="Rerun sink: save run.rrd, spawn a live viewer, or off (default: scenario's record.rerun)")  # fmt: skip
+    p_run.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
+    p_run.add_argument("--quiet", action="store_true", help="no progress bar")
+    p_run.set_defaults(func=cmd_run)
+
+    p_info = sub.add_parser("info", help="print the model's key facts")
+    add_scenario_args(p_info)
+    p_info.set_defaults(func=cmd_info)
+
+    p_list = sub.add_parser("list", help="list the shipped scenarios")
+    p_list.set_defaults(func=cmd_list)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as err:
+        print(f"dualarm: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("dualarm: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as err:  # an internal error: one readable line, not a wall of text
+        message = str(err).splitlines()[0][:300] if str(err) else ""
+        print(f"dualarm: internal error: {type(err).__name__}: {message}", file=sys.stderr)
+        if os.environ.get("DUALARM_DEBUG"):
+            raise
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,35 @@
+"""Controller plugins, discovered through the ``dualarm_sim.controllers`` entry-point group."""
+
+from __future__ import annotations
+
+from importlib.metadata import entry_points
+
+from dualarm_sim.controllers.base import Controller
+
+ENTRY_POINT_GROUP = "dualarm_sim.controllers"
+
+
+class UnknownControllerError(LookupError):
+    """No controller plugin is registered under the requested name."""
+
+
+def available_controllers() -> dict[str, type[Controller]]:
+    """Registered controller classes by name (PP and PF are registered like any plugin)."""
+    found: dict[str, type[Controller]] = {}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        cls = ep.load()
+        if not (isinstance(cls, type) and issubclass(cls, Controller)):
+            raise TypeError(f"entry point {ep.name!r} = {ep.value} is not a Controller subclass")
+        found[ep.name] = cls
+    return found
+
+
+def controller_class(name: str) -> type[Controller]:
+    """The controller class registered as ``name``; the error lists the registered names."""
+    registry = available_controllers()
+    if name not in registry:
+        names = ", ".join(sorted(registry)) or "(none: is the package installed?)"
+        raise UnknownControllerError(
+            f"controller.strategy: unknown controller {name!r}; registered: {names}"
+        )
+    return registry[name]

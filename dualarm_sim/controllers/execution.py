@@ -1,0 +1,89 @@
+"""Execution modes: how a controller's output reaches the physics step.
+
+``continuous``: the controller is MuJoCo's control callback, so it is evaluated from the
+state being integrated at every call of mj_forward inside mj_step — with RK4, at every stage.
+This is the paper's continuous-time closed loop (THEORY section 3).
+
+``sampled``: a digital controller. The law is evaluated every ``period_steps`` physics steps
+from the current state and held (zero-order hold), and its output reaches the actuators
+``delay_steps`` later. Euler/implicitfast use MuJoCo's split step (mj_step1, set ctrl,
+mj_step2: bit-identical to mj_step); RK4 computes kinematics with mj_fwdPosition/mj_fwdVelocity
+first, because the split step silently falls back to Euler under RK4 (MUJOCO_NOTES).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import mujoco
+import numpy as np
+
+from dualarm_sim.controllers.base import Controller
+
+
+@contextmanager
+def control_callback(controller: Controller) -> Iterator[None]:
+    """Install ``controller`` as MuJoCo's (process-global) control callback; restore on exit."""
+    previous = mujoco.get_mjcb_control()
+    mujoco.set_mjcb_control(controller)
+    try:
+        yield
+    finally:
+        mujoco.set_mjcb_control(previous)
+
+
+class ContinuousStepper:
+    """Steps with the controller inside mj_step (install it with `control_callback`)."""
+
+    mode = "continuous"
+
+    def __init__(self, controller: Controller) -> None:
+        self.controller = controller
+
+    def step(self, model: mujoco.MjModel, data: mujoco.MjData, k: int) -> None:
+        """Advance physics step k (0-based)."""
+        mujoco.mj_step(model, data)
+
+
+class SampledStepper:
+    """Zero-order hold at a controller rate, with an output delay of whole physics steps.
+
+    The output queue is primed with the first sample, as if the system had rested in its
+    initial state before t = 0.
+    """
+
+    mode = "sampled"
+
+    def __init__(self, controller: Controller, *, period_steps: int, delay_steps: int) -> None:
+        if period_steps < 1 or delay_steps < 0:
+            raise ValueError("period_steps must be >= 1 and delay_steps >= 0")
+        self.controller = controller
+        self.period_steps = period_steps
+        self.delay_steps = delay_steps
+        self._queue: deque[tuple[int, np.ndarray]] = deque()
+        self._split = None
+
+    def _sample(self, model: mujoco.MjModel, data: mujoco.MjData, k: int) -> None:
+        if k % self.period_steps == 0:
+            tau = self.controller.evaluate(model, data).tau
+            if not self._queue and k == 0:
+                self.controller.write(data, tau)  # primed history for t < delay
+            self._queue.append((k + self.delay_steps, tau))
+        while self._queue and self._queue[0][0] <= k:
+            self.controller.write(data, self._queue.popleft()[1])
+
+    def step(self, model: mujoco.MjModel, data: mujoco.MjData, k: int) -> None:
+        """Advance physics step k (0-based): sample if due, apply due outputs, integrate."""
+        if self._split is None:
+            self._split = model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
+        if self._split:
+            mujoco.mj_step1(model, data)
+            self._sample(model, data, k)
+            mujoco.mj_step2(model, data)
+        else:
+            mujoco.mj_fwdPosition(model, data)
+            mujoco.mj_fwdVelocity(model, data)
+            self._sample(model, data, k)
+            mujoco.mj_step(model, data)

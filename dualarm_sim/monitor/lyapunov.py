@@ -1,0 +1,106 @@
+"""The Lyapunov functions of THEORY section 4, as pure functions of the measured state.
+
+PP (paper (4.44), with the (4.42) typo fixed):
+    V = 1/2 xd1^T Lambda_1 xd1 + 1/2 e1^T Kp e1 + 1/2 xd2^T Lambda_2 xd2 + 1/2 e2^T Kp e2
+      + 1/2 d^T Ks d
+PF (paper (4.55) with the physical spring force instead of (4.50)-(4.51)):
+    V = 1/2 xd1^T Lambda_1 xd1 + 1/2 e1^T Kp e1 + 1/(1+kf) 1/2 xd2^T Lambda_2 xd2
+      + 1/2 (w - s*)^T Ks (w - s*) - F*^T (p_G - p_G,home)
+    F* = kf/(1+kf) F_d,  s* = Ks^-1 F*,  w = -d  (F_c = Ks w)
+
+In 6-D every 1/2 e^T Kp e includes the orientation potential kp_rot/2 tr(I - R_d^T R) and
+1/2 d^T Ks d the sensor's kr (1 - cos theta). Kinetic terms are computed in joint space
+(1/2 xd^T Lambda xd = 1/2 qd^T M qd, THEORY section 2). The constant F*^T p_G,home only
+fixes V's offset. The same formula is used whatever gains a scenario gives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dualarm_sim.controllers.base import Gains
+from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.rotation import orientation_potential
+
+
+@dataclass(frozen=True)
+class LyapunovForm:
+    """Which V and its constants. strategy: "pp" or "pf". kf_scalar: the isotropic kf [-]
+    PF's V uses (the mean of the six wrench gains). ks [N/m], kr [N m/rad]. p_G_home [m] (3,)."""
+
+    strategy: str
+    gains: Gains
+    ks: float
+    kr: float
+    p_G_home: np.ndarray
+
+    @property
+    def kf_scalar(self) -> float:
+        return float(np.mean(self.gains.kf))
+
+    @property
+    def kinetic_weights(self) -> tuple[float, float]:
+        """Weights of the leader's / follower's kinetic energy in V."""
+        if self.strategy == "pf":
+            return (1.0, 1.0 / (1.0 + self.kf_scalar))
+        return (1.0, 1.0)
+
+    def force_star(self, F_d: np.ndarray) -> np.ndarray:
+        """F* = kf/(1+kf) F_d [N, N m] (6,): sensed reaction force at the PF equilibrium."""
+        kf = self.gains.kf
+        return kf / (1.0 + kf) * F_d
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Positions [m] and rotations of the two tool frames (index 0 leader) and the grasp frame."""
+
+    p: np.ndarray  # (2, 3)
+    R: np.ndarray  # (2, 3, 3)
+    p_G: np.ndarray  # (3,)
+    R_G: np.ndarray  # (3, 3)
+
+
+def pd_potential(p: np.ndarray, R: np.ndarray, p_d: np.ndarray, R_d: np.ndarray, g: Gains) -> float:
+    """1/2 e^T Kp e incl. the orientation potential [J]; e = x - x_d."""
+    e = p - p_d
+    return 0.5 * float(e @ (g.kp * e)) + orientation_potential(R, R_d, g.kp_rot)
+
+
+def potential(form: LyapunovForm, geo: Geometry, sp: Setpoint) -> float:
+    """The potential part of V [J] for this geometry and setpoint."""
+    g = form.gains
+    U = pd_potential(geo.p[0], geo.R[0], sp.p_1d, sp.R_1d, g)
+    d = geo.p_G - geo.p[1]
+    U_rot_spring = orientation_potential(geo.R_G, geo.R[1], form.kr)
+    if form.strategy == "pf":
+        F_star = form.force_star(sp.F_d)[:3]
+        w = -d
+        s_star = F_star / form.ks
+        U += 0.5 * form.ks * float((w - s_star) @ (w - s_star)) + U_rot_spring
+        U -= float(F_star @ (geo.p_G - form.p_G_home))
+    else:
+        U += pd_potential(geo.p[1], geo.R[1], sp.p_2d, sp.R_2d, g)
+        U += 0.5 * form.ks * float(d @ d) + U_rot_spring
+    return U
+
+
+def spring_energy(geo: Geometry, ks: float, kr: float) -> float:
+    """Sensor spring energy 1/2 ks |d|^2 + kr (1 - cos theta) [J] (for the MuJoCo cross-check)."""
+    d = geo.p_G - geo.p[1]
+    return 0.5 * ks * float(d @ d) + orientation_potential(geo.R_G, geo.R[1], kr)
+
+
+def predicted_dissipation(form: LyapunovForm, xdot: np.ndarray) -> float:
+    """The paper's dV/dt [W]: PP (4.46) -xd1^T Kv xd1 - xd2^T Kv xd2; PF (4.59) -xd1^T Kv xd1.
+
+    xdot: tool twists (2, 6); each xd^T Kv xd includes kv_rot |w|^2.
+    """
+    g = form.gains
+    arms = (0,) if form.strategy == "pf" else (0, 1)
+    return -sum(
+        float(xdot[i, :3] @ (g.kv * xdot[i, :3])) + g.kv_rot * float(xdot[i, 3:] @ xdot[i, 3:])
+        for i in arms
+    )

@@ -1,0 +1,260 @@
+"""`read_run`: decode a run's MCAP (written by `McapSink`) back into arrays, header included.
+
+The read is linear and never seeks, so it works on the file of a killed run (no summary, no
+footer): every complete record up to the truncation point is used, and the per-step topics are
+cut to the steps that all topics have. Per-step messages are decoded with the fixed-layout
+numpy decoder when they match it, else with google.protobuf dynamic messages built from the
+``FileDescriptorSet`` stored in the file; both are float64-exact.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from .header import RunHeader, TopicLayout
+from .mcap_sink import (
+    ATTACH_MJB,
+    ATTACH_XML,
+    FORMAT,
+    META_CLOSE,
+    META_LAYOUT,
+    META_RUN,
+    TF_TOPIC,
+)
+from .protobuf_codec import RowCodec
+from .protobuf_schema import message_class_from_schema
+
+
+@dataclass(frozen=True)
+class RecordedRun:
+    """A decoded run.
+
+    Attributes:
+        header: rebuilt from the file's metadata records and model attachments.
+        t_ns: shape (n,), int64 simulation time of each step [ns].
+        topics: topic -> shape (n, row_width) float64, exactly as appended.
+        tf_t_ns: shape (k,), int64 pose sample times [ns].
+        tf_pose: shape (k, n_bodies, 7): xyz [m], quaternion wxyz (MuJoCo), `body_names` order.
+        recovered: True if the file was incomplete (killed run) and was read up to its last
+            complete record; False for a cleanly closed file.
+        status: the close status (``"ok"``, ``"error: ..."``), None if the run never closed.
+        bytes_read: bytes of the file that were decoded (== file size unless recovered).
+        bytes_total: file size [bytes].
+    """
+
+    header: RunHeader
+    t_ns: np.ndarray
+    topics: dict[str, np.ndarray]
+    tf_t_ns: np.ndarray
+    tf_pose: np.ndarray
+    recovered: bool
+    status: str | None
+    bytes_read: int
+    bytes_total: int
+
+    @property
+    def n_steps(self) -> int:
+        """Number of recorded steps."""
+        return int(self.t_ns.shape[0])
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulation time of the last recorded step [s] (0 if none)."""
+        return float(self.t_ns[-1]) * 1e-9 if self.n_steps else 0.0
+
+    def field(self, topic: str, name: str) -> np.ndarray:
+        """One field as shape (n,) (width 1) or (n, width) float64."""
+        sl = self.header.field_slices(topic)
+        if name not in sl:
+            raise KeyError(f"{topic} has no field {name!r}; fields are: {list(sl)}")
+        out = self.topics[topic][:, sl[name]]
+        return out[:, 0] if out.shape[1] == 1 else out
+
+
+class _StrictReader:
+    """File wrapper that raises EndOfFile on a short read (a truncated record)."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self._f = f
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        if n is not None and n > 0 and len(data) < n:
+            raise EndOfFile()
+        return data
+
+
+def _decode_rows(messages: list[bytes], layout: TopicLayout, schema: Schema | None) -> np.ndarray:
+    codec = RowCodec(layout)
+    rows = codec.decode_block(messages)
+    if rows is not None:
+        return rows
+    if schema is None:
+        raise ValueError("per-step messages are not in the fixed layout and have no schema")
+    cls = message_class_from_schema(schema.name, schema.data)
+    out = np.empty((len(messages), codec.width), np.float64)
+    start = 0
+    cols: list[tuple[str, slice, int]] = []
+    for name, width in layout:
+        cols.append((name, slice(start, start + width), width))
+        start += width
+    for i, raw in enumerate(messages):
+        msg = cls.FromString(raw)
+        for name, sl, width in cols:
+            value = getattr(msg, name)
+            if width == 1:
+                out[i, sl.start] = value
+            else:
+                if len(value) != width:
+                    raise ValueError(f"{schema.name}.{name}: {len(value)} values, expected {width}")
+                out[i, sl] = list(value)
+    return out
+
+
+def _decode_tf(messages: list[bytes], schema: Schema, body_names: tuple[str, ...]) -> np.ndarray:
+    cls = message_class_from_schema(schema.name, schema.data)
+    index = {name: b for b, name in enumerate(body_names)}
+    pose = np.full((len(messages), len(body_names), 7), np.nan)
+    for i, raw in enumerate(messages):
+        for tr in cls.FromString(raw).transforms:
+            b = index.get(tr.child_frame_id)
+            if b is None:
+                continue
+            p, q = tr.translation, tr.rotation
+            pose[i, b] = (p.x, p.y, p.z, q.w, q.x, q.y, q.z)
+    return pose
+
+
+def read_run(path: str | Path, *, recover: bool = True) -> RecordedRun:
+    """Decode a run's MCAP.
+
+    Args:
+        path: the ``.mcap`` file written by `McapSink`.
+        recover: accept an incomplete file (killed run) and return what it holds; if False an
+            incomplete file raises ValueError.
+
+    Returns:
+        The `RecordedRun`; ``recovered`` tells whether the file was incomplete.
+    """
+    path = Path(path)
+    total = path.stat().st_size
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    payloads: dict[int, list[bytes]] = {}
+    times: dict[int, list[int]] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, bytes] = {}
+    complete = False
+    with path.open("rb") as f:
+        reader = StreamReader(_StrictReader(f), record_size_limit=None)  # type: ignore[arg-type]
+        try:
+            for record in reader.records:
+                if isinstance(record, Message):
+                    payloads.setdefault(record.channel_id, []).append(record.data)
+                    times.setdefault(record.channel_id, []).append(record.log_time)
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Attachment):
+                    attachments[record.name] = bytes(record.data)
+                elif isinstance(record, Footer):
+                    complete = True
+        except (McapError, struct.error, ValueError, RuntimeError) as exc:
+            if not recover:
+                raise ValueError(
+                    f"{path} is incomplete ({type(exc).__name__}); pass recover=True"
+                ) from exc
+    bytes_read = total if complete else _scan_records(path)
+    if META_LAYOUT not in metadata:
+        raise ValueError(f"{path}: no '{META_LAYOUT}' metadata record; not a dualarm_sim run")
+    header = _header_from_records(metadata, attachments)
+    by_topic = {ch.topic: cid for cid, ch in channels.items()}
+
+    per_topic: dict[str, tuple[np.ndarray, list[bytes]]] = {}
+    for topic in header.topics:
+        cid = by_topic.get(topic)
+        t = np.asarray(times.get(cid, []), np.int64) if cid is not None else np.empty(0, np.int64)
+        msgs = payloads.get(cid, []) if cid is not None else []
+        order = np.argsort(t, kind="stable")
+        per_topic[topic] = (t[order], [msgs[i] for i in order])
+    n = min((len(t) for t, _ in per_topic.values()), default=0)
+    t_ns = next(iter(per_topic.values()))[0][:n] if per_topic else np.empty(0, np.int64)
+    topics: dict[str, np.ndarray] = {}
+    for topic, (t, msgs) in per_topic.items():
+        if not np.array_equal(t[:n], t_ns):
+            raise ValueError(f"{path}: {topic} timestamps differ from the other topics")
+        cid = by_topic.get(topic)
+        schema = schemas.get(channels[cid].schema_id) if cid is not None else None
+        topics[topic] = _decode_rows(msgs[:n], header.topics[topic], schema)
+
+    tf_t = np.empty(0, np.int64)
+    tf_pose = np.empty((0, len(header.body_names), 7))
+    cid = by_topic.get(TF_TOPIC)
+    if cid is not None and payloads.get(cid):
+        tf_t = np.asarray(times[cid], np.int64)
+        order = np.argsort(tf_t, kind="stable")
+        tf_t = tf_t[order]
+        tf_pose = _decode_tf(
+            [payloads[cid][i] for i in order], schemas[channels[cid].schema_id], header.body_names
+        )
+    if not complete and n:
+        keep = tf_t <= t_ns[-1]  # poses beyond the last complete step belong to a lost block
+        tf_t, tf_pose = tf_t[keep], tf_pose[keep]
+    close = metadata.get(META_CLOSE)
+    return RecordedRun(
+        header=header,
+        t_ns=t_ns.copy(),
+        topics=topics,
+        tf_t_ns=tf_t,
+        tf_pose=tf_pose,
+        recovered=not complete,
+        status=close.get("status") if close else None,
+        bytes_read=bytes_read,
+        bytes_total=total,
+    )
+
+
+def _scan_records(path: Path) -> int:
+    """Offset after the last complete top-level record of an incomplete MCAP [bytes]."""
+    with path.open("rb") as f:
+        data = f.read()
+    pos = 8  # magic
+    while pos + 9 <= len(data):
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        end = pos + 9 + length
+        if end > len(data):
+            break
+        pos = end
+    return min(pos, len(data))
+
+
+def _header_from_records(
+    metadata: dict[str, dict[str, str]], attachments: dict[str, bytes]
+) -> RunHeader:
+    layout = metadata[META_LAYOUT]
+    if layout.get("format") != FORMAT:
+        raise ValueError(f"unsupported recording format {layout.get('format')!r}; want {FORMAT}")
+    topics_json: list[Any] = json.loads(layout["topics"])
+    topics = {t: tuple((str(n), int(w)) for n, w in fields) for t, fields in topics_json}
+    if ATTACH_XML not in attachments:
+        raise ValueError(f"no '{ATTACH_XML}' attachment: cannot rebuild the header")
+    return RunHeader(
+        run_name=layout["run_name"],
+        metadata=metadata.get(META_RUN, {}),
+        model_xml=attachments[ATTACH_XML].decode(),
+        model_mjb=attachments.get(ATTACH_MJB, b""),
+        topics=topics,
+        body_names=tuple(json.loads(layout["body_names"])),
+    )

@@ -1,0 +1,248 @@
+"""`McapSink`: the run's source of truth, a self-contained MCAP file.
+
+Contents (all timestamps are integer nanoseconds of simulation time, log_time = publish_time):
+
+- one channel per header topic, protobuf schema generated from the layout
+  (`protobuf_schema`), one message per physics step;
+- ``/tf``: ``foxglove.FrameTransforms`` at the recorder's pose rate (parent ``world``, child =
+  body name, quaternion x, y, z, w);
+- ``/scene``: one ``foxglove.SceneUpdate`` at t = 0 with every drawable geom in its body's frame
+  (``frame_locked``; a capsule is a cylinder plus two spheres, Foxglove has no capsule);
+- attachments ``model.xml`` (MJCF text) and ``model.mjb`` (binary model);
+- metadata ``dualarm_run`` (`RunHeader.metadata` verbatim), ``dualarm_layout`` (run name, topic
+  layouts and body names as JSON, so a reader needs nothing else) and, at a clean close,
+  ``dualarm_close`` (status, step count).
+
+Written with foxglove-sdk's MCAP writer on a private `foxglove.Context` (measured ~0.6 us per
+message against 4 us for the pure-Python `mcap` writer), lz4 chunks, flushed after every block
+so that a killed run loses at most the block being written.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import foxglove
+import numpy as np
+from foxglove import messages as fm
+
+from .geometry import GeomShape, load_model, rotate, scene_geoms
+from .header import Block, RunHeader
+from .protobuf_codec import FrameTransformsEncoder, RowCodec
+from .protobuf_schema import file_descriptor_set_from_layout, schema_name_from_topic
+
+FORMAT = "dualarm_sim.recording/1"
+"""Value of ``dualarm_layout["format"]``; bump when the file layout changes."""
+META_RUN = "dualarm_run"
+META_LAYOUT = "dualarm_layout"
+META_CLOSE = "dualarm_close"
+ATTACH_XML = "model.xml"
+ATTACH_MJB = "model.mjb"
+TF_TOPIC = "/tf"
+SCENE_TOPIC = "/scene"
+
+
+def layout_metadata(header: RunHeader) -> dict[str, str]:
+    """The ``dualarm_layout`` metadata record for `header`."""
+    return {
+        "format": FORMAT,
+        "run_name": header.run_name,
+        "topics": json.dumps([[t, [list(f) for f in lay]] for t, lay in header.topics.items()]),
+        "body_names": json.dumps(list(header.body_names)),
+        "tf_topic": TF_TOPIC,
+        "tf_parent_frame": "world",
+    }
+
+
+def _pose(pos: np.ndarray, quat_wxyz: np.ndarray) -> fm.Pose:
+    x, y, z = (float(v) for v in pos)
+    w, qx, qy, qz = (float(v) for v in quat_wxyz)
+    return fm.Pose(
+        position=fm.Vector3(x=x, y=y, z=z), orientation=fm.Quaternion(x=qx, y=qy, z=qz, w=w)
+    )
+
+
+def _color(rgba: np.ndarray) -> fm.Color:
+    r, g, b, a = (float(v) for v in rgba)
+    return fm.Color(r=r, g=g, b=b, a=a)
+
+
+def scene_update_from_geoms(shapes: list[GeomShape]) -> fm.SceneUpdate:
+    """One frame-locked ``SceneEntity`` per frame, holding that frame's geoms."""
+    by_frame: dict[str, dict[str, list]] = {}
+    for s in shapes:
+        prims = by_frame.setdefault(
+            s.frame, {"cubes": [], "spheres": [], "cylinders": [], "triangles": []}
+        )
+        color = _color(s.rgba)
+        r = float(s.size[0])
+        if s.kind == "box":
+            hx, hy, hz = (2 * float(v) for v in s.size)
+            size = fm.Vector3(x=hx, y=hy, z=hz)
+            prims["cubes"].append(
+                fm.CubePrimitive(pose=_pose(s.pos, s.quat), size=size, color=color)
+            )
+        elif s.kind == "plane":
+            hx, hy = (2 * float(v) for v in s.drawn_plane_half_sizes())
+            size = fm.Vector3(x=hx, y=hy, z=1e-3)
+            prims["cubes"].append(
+                fm.CubePrimitive(pose=_pose(s.pos, s.quat), size=size, color=color)
+            )
+        elif s.kind in ("sphere", "ellipsoid"):
+            d = [2 * r] * 3 if s.kind == "sphere" else [2 * float(v) for v in s.size]
+            size = fm.Vector3(x=d[0], y=d[1], z=d[2])
+            prims["spheres"].append(
+                fm.SpherePrimitive(pose=_pose(s.pos, s.quat), size=size, color=color)
+            )
+        elif s.kind in ("cylinder", "capsule"):
+            half = float(s.size[1])
+            size = fm.Vector3(x=2 * r, y=2 * r, z=2 * half)
+            prims["cylinders"].append(
+                fm.CylinderPrimitive(
+                    pose=_pose(s.pos, s.quat),
+                    size=size,
+                    bottom_scale=1.0,
+                    top_scale=1.0,
+                    color=color,
+                )
+            )
+            if s.kind == "capsule":
+                for sign in (-1.0, 1.0):
+                    centre = s.pos + rotate(s.quat, np.array([0.0, 0.0, sign * half]))
+                    ball = fm.Vector3(x=2 * r, y=2 * r, z=2 * r)
+                    prims["spheres"].append(
+                        fm.SpherePrimitive(pose=_pose(centre, s.quat), size=ball, color=color)
+                    )
+        elif s.kind == "mesh" and s.vertices is not None and s.faces is not None:
+            points = [fm.Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in s.vertices]
+            prims["triangles"].append(
+                fm.TriangleListPrimitive(
+                    pose=_pose(s.pos, s.quat),
+                    points=points,
+                    color=color,
+                    indices=[int(i) for i in s.faces.ravel()],
+                )
+            )
+    entities = [
+        fm.SceneEntity(
+            timestamp=fm.Timestamp(sec=0, nsec=0),
+            frame_id=frame,
+            id=f"geoms/{frame}",
+            frame_locked=True,
+            **prims,
+        )
+        for frame, prims in by_frame.items()
+    ]
+    return fm.SceneUpdate(entities=entities)
+
+
+class McapSink:
+    """Writes the run to an MCAP file (see the module docstring for the contents).
+
+    Args:
+        path: output file.
+        overwrite: replace an existing file (default: refuse).
+    """
+
+    def __init__(self, path: str | Path, *, overwrite: bool = False) -> None:
+        self.path = Path(path)
+        self.overwrite = overwrite
+        self.n_steps = 0
+        """Steps written so far."""
+        self._writer: foxglove.mcap.MCAPWriter | None = None
+        self._channels: list[tuple[str, RowCodec, object]] = []
+
+    def open(self, header: RunHeader) -> None:
+        """Create the file; write metadata, attachments, channels and the scene."""
+        if self._writer is not None:
+            raise RuntimeError("McapSink.open called twice")
+        if self.path.exists() and not self.overwrite:
+            raise FileExistsError(f"{self.path} exists (pass overwrite=True to replace it)")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._header = header
+        self._context = foxglove.Context()
+        options = foxglove.mcap.MCAPWriteOptions(compression=foxglove.mcap.MCAPCompression.Lz4)
+        self._writer = foxglove.open_mcap(
+            self.path,
+            allow_overwrite=self.overwrite,
+            context=self._context,
+            writer_options=options,
+        )
+        w = self._writer
+        w.write_metadata(META_LAYOUT, layout_metadata(header))
+        w.write_metadata(META_RUN, header.metadata)  # (the SDK skips an empty record)
+        now = time.time_ns()
+        w.attach(
+            log_time=0,
+            create_time=now,
+            name=ATTACH_XML,
+            media_type="application/xml",
+            data=header.model_xml.encode(),
+        )
+        if header.model_mjb:
+            w.attach(
+                log_time=0,
+                create_time=now,
+                name=ATTACH_MJB,
+                media_type="application/octet-stream",
+                data=header.model_mjb,
+            )
+        for topic, layout in header.topics.items():
+            schema = foxglove.Schema(
+                name=schema_name_from_topic(topic),
+                encoding="protobuf",
+                data=file_descriptor_set_from_layout(topic, layout),
+            )
+            channel = foxglove.Channel(
+                topic, schema=schema, message_encoding="protobuf", context=self._context
+            )
+            self._channels.append((topic, RowCodec(layout), channel.base.log))
+        self._tf_encoder = FrameTransformsEncoder(header.body_names)
+        self._tf_log = foxglove.Channel(
+            TF_TOPIC,
+            schema=fm.FrameTransforms.get_schema(),
+            message_encoding="protobuf",
+            context=self._context,
+        ).base.log
+        scene = foxglove.Channel(
+            SCENE_TOPIC,
+            schema=fm.SceneUpdate.get_schema(),
+            message_encoding="protobuf",
+            context=self._context,
+        )
+        shapes = scene_geoms(load_model(header), header.body_names)
+        scene.base.log(scene_update_from_geoms(shapes).encode(), 0)
+        w.flush()
+
+    def write_block(self, block: Block) -> None:
+        """Encode the block (vectorised), write it in time order, flush."""
+        if self._writer is None:
+            raise RuntimeError("McapSink is not open")
+        t = block.t_ns.tolist()
+        encoded = [
+            (log, codec.encode_block(block.topics[topic])) for topic, codec, log in self._channels
+        ]
+        tf_t = block.tf_t_ns.tolist()
+        tf_msgs = self._tf_encoder.encode_block(block.tf_t_ns, block.tf_pose) if tf_t else []
+        j, k = 0, len(tf_t)
+        tf_log = self._tf_log
+        for i, t_i in enumerate(t):
+            while j < k and tf_t[j] <= t_i:
+                tf_log(tf_msgs[j], tf_t[j])
+                j += 1
+            for log, msgs in encoded:
+                log(msgs[i], t_i)
+        for jj in range(j, k):
+            tf_log(tf_msgs[jj], tf_t[jj])
+        self.n_steps += len(t)
+        self._writer.flush()
+
+    def close(self, status: str) -> None:
+        """Write the ``dualarm_close`` record and finish the file (summary, footer)."""
+        if self._writer is None:
+            return
+        self._writer.write_metadata(META_CLOSE, {"status": status, "n_steps": str(self.n_steps)})
+        self._writer.close()
+        self._writer = None

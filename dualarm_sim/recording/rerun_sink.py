@@ -1,0 +1,298 @@
+"""`RerunSink`: the run as a Rerun recording, for looking at it.
+
+- 3D: every drawable geom of the model (`geometry.scene_geoms`) logged once, static, under its
+  body's entity; the body entities are moved by `Transform3D` series at the pose rate.
+- Plots: every per-step field as `Scalars` on its own entity (``monitor/V``,
+  ``control/sensor_force``), sent with one `send_columns` call per entity per block.
+- Timeline ``sim_time``: a duration timeline of simulation time.
+- The blueprint of `rerun_blueprint.build_blueprint`.
+
+Uses a private `rr.RecordingStream`, never the global one. Blocks are converted and sent from a
+worker thread through a bounded queue: in ``spawn`` mode a block is dropped (and counted in
+`dropped_blocks`) rather than making the physics wait on a slow viewer (Rerun >= 0.29 applies
+back-pressure in its gRPC sink); in ``save`` mode every block is kept (the caller waits only if
+the queue of pending blocks is full). Rerun stores
+transforms as float32: this recording is for display, the MCAP is the record.
+"""
+
+from __future__ import annotations
+
+import queue
+import subprocess
+import sys
+import threading
+import warnings
+from pathlib import Path
+from typing import Literal
+
+import mujoco
+import numpy as np
+import rerun as rr
+
+from .geometry import WORLD_FRAME, GeomShape, load_model, rotate, scene_geoms, xyzw_from_wxyz
+from .header import Block, RunHeader
+from .rerun_blueprint import (
+    STATIC_GEOMS_ENTITY,
+    TIMELINE,
+    WORLD_ENTITY,
+    body_entity,
+    build_blueprint,
+    field_entity,
+    series_names,
+)
+
+_STOP = object()
+
+
+def disable_rerun_analytics() -> bool:
+    """Opt out of the Rerun viewer's usage analytics (``rerun analytics disable``).
+
+    Rerun 0.41 has no environment switch for this; the opt-out is the persistent per-user
+    config that this command writes. Returns False if the command could not run.
+    """
+    try:
+        subprocess.run(
+            [sys.executable, "-m", "rerun_cli", "analytics", "disable"],
+            check=True,
+            capture_output=True,
+            timeout=30,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return True
+
+
+def _rgba8(rgba: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(np.asarray(rgba) * 255.0), 0, 255).astype(np.uint8)
+
+
+def geom_archetype(shape: GeomShape) -> rr.AsComponents | None:
+    """Rerun archetype of one geom, posed in its frame (capsules start at an end cap)."""
+    q = xyzw_from_wxyz(shape.quat)
+    color = [_rgba8(shape.rgba)]
+    solid = rr.components.FillMode.Solid
+    r = float(shape.size[0])
+    if shape.kind == "capsule":
+        half = float(shape.size[1])
+        start = shape.pos + rotate(shape.quat, np.array([0.0, 0.0, -half]))
+        return rr.Capsules3D(
+            lengths=[2 * half], radii=[r], translations=[start], quaternions=[q], colors=color
+        )
+    if shape.kind == "cylinder":
+        return rr.Cylinders3D(
+            lengths=[2 * float(shape.size[1])],
+            radii=[r],
+            centers=[shape.pos],
+            quaternions=[q],
+            colors=color,
+            fill_mode=solid,
+        )
+    if shape.kind == "box":
+        return rr.Boxes3D(
+            half_sizes=[shape.size],
+            centers=[shape.pos],
+            quaternions=[q],
+            colors=color,
+            fill_mode=solid,
+        )
+    if shape.kind == "plane":
+        hx, hy = shape.drawn_plane_half_sizes()
+        return rr.Boxes3D(
+            half_sizes=[[hx, hy, 5e-4]],
+            centers=[shape.pos],
+            quaternions=[q],
+            colors=color,
+            fill_mode=solid,
+        )
+    if shape.kind in ("sphere", "ellipsoid"):
+        half = [r, r, r] if shape.kind == "sphere" else shape.size
+        return rr.Ellipsoids3D(
+            half_sizes=[half],
+            centers=[shape.pos],
+            quaternions=[q],
+            colors=color,
+            fill_mode=solid,
+        )
+    if shape.kind == "mesh" and shape.vertices is not None and shape.faces is not None:
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, shape.quat)
+        verts = shape.vertices @ rot.reshape(3, 3).T + shape.pos
+        return rr.Mesh3D(
+            vertex_positions=verts, triangle_indices=shape.faces, albedo_factor=color[0]
+        )
+    return None
+
+
+class RerunSink:
+    """Sends the run to Rerun.
+
+    Args:
+        mode: ``"save"`` (write `path`, an ``.rrd``) or ``"spawn"`` (start a viewer and stream
+            to it; analytics are disabled first).
+        path: output ``.rrd`` for ``save``.
+        application_id: Rerun application id (recordings of one id share a blueprint).
+        recording_id: Rerun recording id; default a fresh random one.
+        max_pending_blocks: bound of the worker queue [blocks].
+        drop_when_behind: drop a block instead of waiting when the queue is full; default True
+            for ``spawn`` (never make the physics wait on a viewer), False for ``save``.
+    """
+
+    def __init__(
+        self,
+        *,
+        mode: Literal["save", "spawn"] = "save",
+        path: str | Path | None = None,
+        application_id: str = "dualarm_sim",
+        recording_id: str | None = None,
+        max_pending_blocks: int = 4,
+        drop_when_behind: bool | None = None,
+    ) -> None:
+        if mode not in ("save", "spawn"):
+            raise ValueError(f"mode must be 'save' or 'spawn', got {mode!r}")
+        if mode == "save" and path is None:
+            raise ValueError("mode='save' needs a path")
+        self.mode = mode
+        self.path = Path(path) if path is not None else None
+        self.application_id = application_id
+        self.recording_id = recording_id
+        self.drop_when_behind = mode == "spawn" if drop_when_behind is None else drop_when_behind
+        self.dropped_blocks = 0
+        """Blocks not sent because the viewer could not keep up (``spawn`` mode only)."""
+        self._queue: queue.Queue[object] = queue.Queue(maxsize=max_pending_blocks)
+        self._worker: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._rec: rr.RecordingStream | None = None
+
+    # -- Sink interface -------------------------------------------------------------------
+
+    def open(self, header: RunHeader) -> None:
+        """Create the recording stream, attach the output, log blueprint and static data."""
+        if self._rec is not None:
+            raise RuntimeError("RerunSink.open called twice")
+        self.header = header
+        rec = rr.RecordingStream(
+            self.application_id, recording_id=self.recording_id, send_properties=False
+        )
+        blueprint = build_blueprint(header)
+        if self.mode == "save":
+            assert self.path is not None
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(self.path, default_blueprint=blueprint)
+        else:
+            disable_rerun_analytics()
+            rec.spawn(default_blueprint=blueprint)
+        self._rec = rec
+        self._log_static(header)
+        self._fields = [
+            (topic, field_entity(topic, name), sl)
+            for topic in header.topics
+            for name, sl in header.field_slices(topic).items()
+        ]
+        self._bodies = [body_entity(b) for b in header.body_names]
+        self._worker = threading.Thread(target=self._run, name="RerunSink", daemon=True)
+        self._worker.start()
+
+    def write_block(self, block: Block) -> None:
+        """Queue the block for the worker (dropped if the queue is full and `drop_when_behind`)."""
+        self._raise_worker_error()
+        if self.drop_when_behind:
+            try:
+                self._queue.put_nowait(block)
+            except queue.Full:
+                if self.dropped_blocks == 0:
+                    warnings.warn("Rerun viewer is behind: dropping blocks", stacklevel=2)
+                self.dropped_blocks += 1
+        else:
+            self._queue.put(block)
+
+    def close(self, status: str) -> None:
+        """Drain the queue, log the run status, finish the output (``.rrd`` footer)."""
+        if self._rec is None:
+            return
+        if self._worker is not None:
+            self._queue.put(_STOP)
+            self._worker.join()
+            self._worker = None
+        rec, self._rec = self._rec, None
+        rec.log("run/status", rr.TextDocument(f"status: {status}"), static=True)
+        try:
+            rec.flush(timeout_sec=60.0 if self.mode == "save" else 5.0)
+        except Exception as exc:  # a slow or closed viewer must not fail the run
+            warnings.warn(f"Rerun flush did not complete: {exc}", stacklevel=2)
+        rec.disconnect()
+        self._raise_worker_error()
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _raise_worker_error(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise RuntimeError("RerunSink worker failed") from err
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                return
+            if self._error is not None:
+                continue  # keep draining so that producers never block
+            try:
+                self._send(item)  # type: ignore[arg-type]
+            except BaseException as exc:  # re-raised on the caller's thread
+                self._error = exc
+
+    def _log_static(self, header: RunHeader) -> None:
+        rec = self._rec
+        assert rec is not None
+        rec.send_recording_name(header.run_name)
+        lines = [f"# {header.run_name}", ""]
+        for key, value in header.metadata.items():
+            if "\n" in value:
+                lines += [f"## {key}", "", "```", value, "```", ""]
+            else:
+                lines.append(f"- **{key}**: {value}")
+        rec.log(
+            "run/metadata",
+            rr.TextDocument("\n".join(lines), media_type="text/markdown"),
+            static=True,
+        )
+        rec.log(WORLD_ENTITY, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for topic, layout in header.topics.items():
+            for name, width in layout:
+                rec.log(
+                    field_entity(topic, name),
+                    rr.SeriesLines(names=series_names(name, width)),
+                    static=True,
+                )
+        seen: set[str] = set()
+        for shape in scene_geoms(load_model(header), header.body_names):
+            archetype = geom_archetype(shape)
+            if archetype is None:
+                continue
+            parent = STATIC_GEOMS_ENTITY if shape.frame == WORLD_FRAME else body_entity(shape.frame)
+            entity = f"{parent}/{rr.escape_entity_path_part(shape.name)}"
+            if entity in seen:
+                continue
+            seen.add(entity)
+            rec.log(entity, archetype, static=True)
+
+    def _send(self, block: Block) -> None:
+        rec = self._rec
+        assert rec is not None
+        if block.n_steps:
+            time = [rr.TimeColumn(TIMELINE, duration=block.t_ns.astype("timedelta64[ns]"))]
+            for topic, entity, sl in self._fields:
+                values = np.ascontiguousarray(block.topics[topic][:, sl])
+                rec.send_columns(entity, indexes=time, columns=rr.Scalars.columns(scalars=values))
+        if len(block.tf_t_ns):
+            time = [rr.TimeColumn(TIMELINE, duration=block.tf_t_ns.astype("timedelta64[ns]"))]
+            quat = xyzw_from_wxyz(block.tf_pose[:, :, 3:7])
+            for b, entity in enumerate(self._bodies):
+                rec.send_columns(
+                    entity,
+                    indexes=time,
+                    columns=rr.Transform3D.columns(
+                        translation=np.ascontiguousarray(block.tf_pose[:, b, 0:3]),
+                        quaternion=np.ascontiguousarray(quat[:, b]),
+                    ),
+                )

@@ -1,0 +1,279 @@
+"""The one place that steps the physics: scenario -> model -> in-step law -> monitor -> sinks.
+
+`run` builds the scene and controller from a scenario (build.py), writes the resolved
+scenario and the exact compiled model into the run directory first, then steps. After every
+step the energy monitor observes the new state; rows whose dV/dt is final (two steps later)
+go to the recorder with the control state of the same step. Divergence (non-finite state, a
+MuJoCo warning, runaway joint speed) ends the run with status "diverged"; Ctrl-C with
+"interrupted"; both still write every file.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+import dualarm_sim
+from dualarm_sim import paths
+from dualarm_sim.build import RunSetup, setup_run
+from dualarm_sim.controllers.base import ControlOutput
+from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor
+from dualarm_sim.monitor.lyapunov import LyapunovForm
+from dualarm_sim.monitor.verdict import Verdict, decide
+from dualarm_sim.rotation import rotation_vector
+from dualarm_sim.scenario import Scenario, scenario_to_toml
+
+QVEL_RUNAWAY = 50.0  # [rad/s] a UR5e joint tops out near pi rad/s; 50 means the loop is lost
+
+CONTROL_FIELDS: tuple[tuple[str, int], ...] = (
+    ("pose_error_leader", 6),
+    ("pose_error_follower", 6),
+    ("wrench_leader", 6),
+    ("wrench_follower", 6),
+    ("sensor_force", 3),
+    ("sensor_torque", 3),
+    ("internal_force", 1),
+    ("qpos", 12),
+    ("qvel", 12),
+    ("tau", 12),
+    ("saturated", 12),
+)
+
+
+def versions() -> dict[str, str]:
+    """Versions every output records: physics results depend on MuJoCo's."""
+    return {
+        "dualarm_sim_version": dualarm_sim.__version__,
+        "mujoco_version": mujoco.__version__,
+        "numpy_version": np.__version__,
+    }
+
+
+def default_run_dir(scenario_name: str) -> Path:
+    """logs/<scenario>/<UTC time>/ (a suffix keeps two runs in the same second apart)."""
+    stamp = datetime.now(UTC).strftime("%Y-%m-%dT%H-%M-%SZ")
+    base = paths.LOGS_DIR / scenario_name / stamp
+    candidate, n = base, 1
+    while candidate.exists():
+        candidate, n = base.with_name(f"{stamp}-{n}"), n + 1
+    return candidate
+
+
+@dataclass
+class RunResult:
+    """What a run produced: summary.json's content, its directory, the monitor."""
+
+    summary: dict[str, Any]
+    run_dir: Path
+    monitor: EnergyMonitor
+    setup: RunSetup
+
+
+def _control_row(
+    setup: RunSetup, out: ControlOutput, k: int, tau: np.ndarray, sat: np.ndarray
+) -> np.ndarray:
+    st = out.state
+    sp = setup.controller.references.at(k * setup.scene.model.opt.timestep)
+    errs = []
+    for i, (p_d, R_d) in enumerate(((sp.p_1d, sp.R_1d), (sp.p_2d, sp.R_2d))):
+        errs.append(st.p[i] - p_d)
+        errs.append(rotation_vector(st.R[i] @ R_d.T))
+    u = st.R[0][:, 2]  # load axis, leader to follower
+    return np.concatenate(
+        [
+            *errs,
+            out.W[0],
+            out.W[1],
+            st.F_s,
+            [float(st.F_s[:3] @ u)],
+            setup.data.qpos,
+            st.qvel,
+            tau,
+            sat.astype(float),
+        ]
+    )
+
+
+def _divergence(data: mujoco.MjData) -> str | None:
+    if np.any(data.warning.number):
+        names = [w.name for w in mujoco.mjtWarning.__members__.values() if data.warning.number[w]]
+        return "MuJoCo warning: " + ", ".join(names)
+    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+        return "non-finite state"
+    if np.max(np.abs(data.qvel)) > QVEL_RUNAWAY:
+        return f"runaway joint speed > {QVEL_RUNAWAY} rad/s"
+    return None
+
+
+def run(
+    scenario: Scenario,
+    *,
+    out_dir: Path | None = None,
+    sinks: Callable[[RunSetup, Path], Any] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
+    """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
+
+    ``sinks(setup, run_dir)`` returns a recorder (with ``append``, ``pose_due``,
+    ``append_pose``, ``close``) or None; ``progress(step, n_steps)`` is called every 100 steps.
+    Raises ScenarioError before anything is written if the scenario cannot run.
+    """
+    setup = setup_run(scenario)
+    scene, model, data = setup.scene, setup.scene.model, setup.data
+    run_dir = default_run_dir(scenario.name) if out_dir is None else Path(out_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "scenario.toml").write_text(scenario_to_toml(scenario))
+    (run_dir / "model.xml").write_text(scene.xml)
+    form = LyapunovForm(
+        strategy=setup.controller.lyapunov,
+        gains=setup.controller.gains,
+        ks=scene.params.ks,
+        kr=scene.params.kr,
+        p_G_home=setup.home.p_G,
+    )
+    sampled = setup.stepper.mode == "sampled"
+    monitor = EnergyMonitor(
+        scene, setup.controller, setup.controller.references, form,
+        n_steps=setup.n_steps, sampled=sampled,
+    )  # fmt: skip
+    recorder = sinks(setup, run_dir) if sinks is not None else None
+    h = float(model.opt.timestep)
+    pending: dict[int, np.ndarray] = {}
+
+    def observe(k: int) -> None:
+        out = monitor.observe(data, k)
+        pending[k] = _control_row(setup, out, k, monitor.last_tau, monitor.last_saturated)
+        if recorder is not None and recorder.pose_due(round(k * h * 1e9)):
+            recorder.append_pose(round(k * h * 1e9), _body_poses(monitor.scratch))
+
+    def emit() -> None:
+        for j in monitor.ready():
+            row = pending.pop(j)
+            if recorder is not None:
+                recorder.append(round(j * h * 1e9), {"/monitor": monitor.row(j), "/control": row})
+
+    status, reason, diverged_at, steps = "completed", None, None, 0
+    saturated_steps = 0
+    stepper = setup.stepper
+    wall = 0.0
+    try:
+        with control_callback(setup.controller) if stepper.mode == "continuous" else _null():
+            observe(0)
+            t0 = time.perf_counter()
+            for k in range(setup.n_steps):
+                setup.controller.set_time(k * h)
+                stepper.step(model, data, k)
+                steps = k + 1
+                reason = _divergence(data)
+                if reason is not None:
+                    status, diverged_at = "diverged", steps * h
+                    break
+                observe(steps)
+                saturated_steps += bool(monitor.saturated[steps])
+                emit()
+                if progress is not None and steps % 100 == 0:
+                    progress(steps, setup.n_steps)
+            wall = time.perf_counter() - t0
+    except KeyboardInterrupt:
+        status = "interrupted"
+        wall = time.perf_counter() - t0 if "t0" in locals() else 0.0
+    finally:
+        monitor.finish()
+        emit()
+        if recorder is not None:
+            recorder.close(status)
+    series = monitor.series()
+    verdict = decide(
+        series,
+        form=form,
+        scene=scene,
+        final_setpoint=setup.controller.references.at(steps * h),
+        q_final=data.qpos.copy(),
+        integrator=scenario.model.integrator,
+        sampled=sampled,
+        diverged=status == "diverged",
+    )
+    summary = _summary(
+        setup, monitor, verdict, status, reason, diverged_at, steps, wall, saturated_steps
+    )
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if progress is not None:
+        progress(steps, setup.n_steps)
+    return RunResult(summary=summary, run_dir=run_dir, monitor=monitor, setup=setup)
+
+
+class _null:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _body_poses(data: mujoco.MjData) -> np.ndarray:
+    """World poses of every body but the world, (nbody - 1, 7): position [m], quat wxyz.
+
+    After mj_step, xpos/xquat describe the pre-step state, so this is called after the
+    monitor's scratch evaluation... of the same state: see `observe`.
+    """
+    return np.concatenate([data.xpos[1:], data.xquat[1:]], axis=1)
+
+
+def _summary(
+    setup: RunSetup,
+    monitor: EnergyMonitor,
+    verdict: Verdict,
+    status: str,
+    reason: str | None,
+    diverged_at: float | None,
+    steps: int,
+    wall: float,
+    saturated_steps: int,
+) -> dict[str, Any]:
+    sc = setup.scenario
+    last = monitor.series()
+    k = len(last.t) - 1
+    row = _control_row(setup, monitor.last_output, k, monitor.last_tau, monitor.last_saturated)
+    offsets, o = {}, 0
+    for name, width in CONTROL_FIELDS:
+        offsets[name] = slice(o, o + width)
+        o += width
+    jumps = [
+        {"t_s": float(monitor.t[j]), "dV_J": float(monitor.fields["P_setpoint"][j] * monitor.h)}
+        for j in np.flatnonzero(monitor.fields["P_setpoint"])
+    ]
+    return {
+        "scenario": sc.name,
+        "verdict": verdict.verdict,
+        "status": status,
+        "strategy": sc.controller.strategy,
+        "mode": sc.controller.mode,
+        "integrator": sc.model.integrator,
+        "timestep": sc.model.timestep,
+        "steps": steps,
+        "sim_time_s": steps * sc.model.timestep,
+        "wall_time_s": wall,
+        "diverged_at_s": diverged_at,
+        "divergence_reason": reason,
+        "final_sensor_force_N": row[offsets["sensor_force"]].tolist(),
+        "final_sensor_torque_Nm": row[offsets["sensor_torque"]].tolist(),
+        "final_internal_force_N": float(row[offsets["internal_force"]][0]),
+        "final_position_error_m": {
+            "leader": float(np.linalg.norm(row[offsets["pose_error_leader"]][:3])),
+            "follower": float(np.linalg.norm(row[offsets["pose_error_follower"]][:3])),
+        },
+        "saturated_steps": saturated_steps,
+        "setpoint_jumps": jumps,
+        **{key: value for key, value in verdict.as_dict().items() if key != "verdict"},
+        "monitor_fields": [name for name, _ in MONITOR_FIELDS],
+        **versions(),
+    }
