@@ -24,7 +24,9 @@ EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 def _console() -> Any:
     from rich.console import Console
 
-    return Console(stderr=False, highlight=False)
+    # soft_wrap: long lines are not broken at the terminal width (80 when piped), so the
+    # output stays one fact per line for grep and scripts.
+    return Console(stderr=False, highlight=False, soft_wrap=True)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -61,7 +63,8 @@ def cmd_info(args: argparse.Namespace) -> int:
         J = site_jacobian(m, data, arm.tool_site)[:, arm.dof_adr]
         sv = np.linalg.svd(J, compute_uv=False)
         out.print(
-            f"  {arm.name:8s}: moving mass {mass:.3f} kg (incl. load for the leader), "
+            f"  {arm.name:8s}: moving mass {mass:.3f} kg"
+            f"{' (incl. the load)' if arm is scene.leader else ''}, "
             f"q_home = {np.round(data.qpos[arm.qpos_adr], 4).tolist()} rad"
         )
         out.print(
@@ -73,13 +76,11 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    """List the shipped scenarios with their one-line descriptions."""
-    from rich.table import Table
-
-    table = Table("scenario", "description", box=None)
-    for name, description in list_scenarios():
-        table.add_row(name, description)
-    _console().print(table)
+    """List the shipped scenarios with their one-line descriptions, one scenario per line."""
+    rows = [("scenario", "description"), *list_scenarios()]
+    width = max(len(name) for name, _ in rows)
+    for name, description in rows:
+        print(f"{name:<{width}}  {description}")
     return EXIT_OK
 
 
@@ -124,10 +125,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO, args.set)
     out = _console()
-    with Progress(
-        TextColumn(f"{scenario.name}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
-        TimeRemainingColumn(), console=out, transient=True, disable=args.quiet,
-    ) as bar:  # fmt: skip
+    columns = (
+        TextColumn(scenario.name),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} steps"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=out, transient=True, disable=args.quiet) as bar:
         task = bar.add_task("run", total=None)
 
         def progress(step: int, total: int) -> None:
@@ -139,9 +143,50 @@ def cmd_run(args: argparse.Namespace) -> int:
             sinks=_make_sinks(args),
             progress=progress,
         )
+    mcap = result.run_dir / "run.mcap"
+    if mcap.is_file():
+        from dualarm_sim.recording.report import make_report
+
+        make_report(mcap, result.run_dir / "report.png")
     out.print(_summary_table(result.summary))
     out.print(f"run directory: {result.run_dir}")
     return EXIT_INTERRUPTED if result.summary["status"] == "interrupted" else EXIT_OK
+
+
+def _mcap_path(target: str) -> Path:
+    """RUN_DIR or a .mcap path -> the .mcap path; ScenarioError-style one-line refusal."""
+    path = Path(target)
+    if path.is_dir():
+        path = path / "run.mcap"
+    if not path.is_file():
+        raise ScenarioError(
+            "RUN", f"{target}: no run.mcap there (give a run directory or a .mcap file)"
+        )
+    return path
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Rebuild a Rerun recording from a run's MCAP alone (complete or from a killed run)."""
+    from dualarm_sim.recording.replay import replay_to_rerun
+
+    mcap = _mcap_path(args.run)
+    if not args.spawn and args.save is None:
+        args.save = str(mcap.with_name(mcap.stem + "_replay.rrd"))
+    result = replay_to_rerun(mcap, save=Path(args.save) if args.save else None, spawn=args.spawn)
+    print(result.summary())
+    if args.save:
+        print(f"wrote {args.save}")
+    return EXIT_OK
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Draw report.png (V, dV/dt vs predicted, residual, force, pose errors) from the MCAP."""
+    from dualarm_sim.recording.report import make_report
+
+    mcap = _mcap_path(args.run)
+    out = Path(args.out) if args.out else mcap.with_name("report.png")
+    print(f"wrote {make_report(mcap, out)}")
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -154,14 +199,23 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(
             "scenario", nargs="?", help=f"shipped name or .toml path (default {DEFAULT_SCENARIO})"
         )
-        p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
-                       help="override a scenario field, e.g. --set controller.kp=2000 (repeatable)")  # fmt: skip
+        p.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="KEY.PATH=VALUE",
+            help="override a scenario field, e.g. --set controller.kp=2000 (repeatable)",
+        )
 
     p_run = sub.add_parser("run", help="run a scenario")
     add_scenario_args(p_run)
     p_run.add_argument("--out", help="run directory (default logs/<scenario>/<UTC time>/)")
-    p_run.add_argument("--rerun", choices=("save", "spawn", "off"), default=None,
-                       help="Rerun sink: save run.rrd, spawn a live viewer, or off (default: scenario's record.rerun)")  # fmt: skip
+    p_run.add_argument(
+        "--rerun",
+        choices=("save", "spawn", "off"),
+        default=None,
+        help="Rerun: save run.rrd, spawn a viewer, or off (default: the scenario record.rerun)",
+    )
     p_run.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
     p_run.set_defaults(func=cmd_run)
@@ -170,8 +224,23 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_args(p_info)
     p_info.set_defaults(func=cmd_info)
 
+    p_replay = sub.add_parser("replay", help="rebuild a Rerun recording from a run's MCAP")
+    p_replay.add_argument("run", metavar="RUN_DIR|run.mcap")
+    p_replay.add_argument("--save", metavar="OUT.rrd", help="write the recording here")
+    p_replay.add_argument("--spawn", action="store_true", help="stream to a live Rerun viewer")
+    p_replay.set_defaults(func=cmd_replay)
+
+    p_report = sub.add_parser("report", help="draw report.png from a run's MCAP")
+    p_report.add_argument("run", metavar="RUN_DIR|run.mcap")
+    p_report.add_argument("--out", metavar="PNG", help="default: report.png beside the MCAP")
+    p_report.set_defaults(func=cmd_report)
+
     p_list = sub.add_parser("list", help="list the shipped scenarios")
     p_list.set_defaults(func=cmd_list)
+
+    from dualarm_sim.check import add_check_parser
+
+    add_check_parser(sub)  # dualarm check: golden-record regression check (check.py)
     return parser
 
 

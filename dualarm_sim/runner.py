@@ -24,14 +24,15 @@ import numpy as np
 import dualarm_sim
 from dualarm_sim import paths
 from dualarm_sim.build import RunSetup, setup_run
-from dualarm_sim.controllers.base import ControlOutput
 from dualarm_sim.controllers.execution import control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.monitor.verdict import Verdict, decide
 from dualarm_sim.rotation import rotation_vector
-from dualarm_sim.scenario import Scenario, scenario_to_toml
+from dualarm_sim.scenario import Scenario, ScenarioError, scenario_to_toml
 
+# Files a run directory may hold; a directory holding any of them is not reused.
+RUN_FILES = ("summary.json", "scenario.toml", "model.xml", "run.mcap", "run.rrd")
 QVEL_RUNAWAY = 50.0  # [rad/s] a UR5e joint tops out near pi rad/s; 50 means the loop is lost
 
 CONTROL_FIELDS: tuple[tuple[str, int], ...] = (
@@ -78,32 +79,38 @@ class RunResult:
     setup: RunSetup
 
 
-def _control_row(
-    setup: RunSetup, out: ControlOutput, k: int, tau: np.ndarray, sat: np.ndarray
-) -> np.ndarray:
-    st = out.state
-    sp = setup.controller.references.at(k * setup.scene.model.opt.timestep)
-    errs = []
+def control_rows(setup: RunSetup, monitor: EnergyMonitor, rows: range) -> np.ndarray:
+    """/control rows of the given states, fields in CONTROL_FIELDS order, (n, 85)."""
+    sl = slice(rows.start, rows.stop)
+    sp = setup.controller.references.gather(monitor.segment[sl])
+    p, R = monitor.p[sl], monitor.R[sl]
+    errors = []
     for i, (p_d, R_d) in enumerate(((sp.p_1d, sp.R_1d), (sp.p_2d, sp.R_2d))):
-        errs.append(st.p[i] - p_d)
-        errs.append(rotation_vector(st.R[i] @ R_d.T))
-    u = st.R[0][:, 2]  # load axis, leader to follower
+        errors.append(p[:, i] - p_d)
+        errors.append(rotation_vector(R[:, i] @ np.swapaxes(R_d, -1, -2)))
+    F_s = monitor.F_s[sl]
+    u = R[:, 0, :, 2]  # load axis, leader to follower
+    internal = np.sum(F_s[:, :3] * u, axis=1, keepdims=True)
     return np.concatenate(
         [
-            *errs,
-            out.W[0],
-            out.W[1],
-            st.F_s,
-            [float(st.F_s[:3] @ u)],
-            setup.data.qpos,
-            st.qvel,
-            tau,
-            sat.astype(float),
-        ]
+            *errors,
+            monitor.W[sl, 0],
+            monitor.W[sl, 1],
+            F_s,
+            internal,
+            monitor.qpos[sl],
+            monitor.qvel[sl],
+            monitor.tau[sl],
+            monitor.saturated_joint[sl].astype(float),
+        ],
+        axis=1,
     )
 
 
-def _divergence(data: mujoco.MjData) -> str | None:
+def divergence(data: mujoco.MjData) -> str | None:
+    """Why the state has diverged, or None: a MuJoCo warning (it would otherwise silently
+    reset the state), a non-finite state, or a joint speed beyond QVEL_RUNAWAY (an unstable
+    wrist spins at ~2400 rad/s without ever producing NaN, MUJOCO_NOTES)."""
     if np.any(data.warning.number):
         names = [w.name for w in mujoco.mjtWarning.__members__.values() if data.warning.number[w]]
         return "MuJoCo warning: " + ", ".join(names)
@@ -125,11 +132,18 @@ def run(
 
     ``sinks(setup, run_dir)`` returns a recorder (with ``append``, ``pose_due``,
     ``append_pose``, ``close``) or None; ``progress(step, n_steps)`` is called every 100 steps.
-    Raises ScenarioError before anything is written if the scenario cannot run.
+    Raises ScenarioError before anything is written if the scenario cannot run or ``out_dir``
+    already holds a run.
     """
     setup = setup_run(scenario)
     scene, model, data = setup.scene, setup.scene.model, setup.data
     run_dir = default_run_dir(scenario.name) if out_dir is None else Path(out_dir)
+    held = [name for name in RUN_FILES if (run_dir / name).exists()]
+    if held:
+        raise ScenarioError(
+            "--out",
+            f"--out {run_dir}: already holds a run ({', '.join(held)}); choose a new directory",
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "scenario.toml").write_text(scenario_to_toml(scenario))
     (run_dir / "model.xml").write_text(scene.xml)
@@ -147,38 +161,40 @@ def run(
     )  # fmt: skip
     recorder = sinks(setup, run_dir) if sinks is not None else None
     h = float(model.opt.timestep)
-    pending: dict[int, np.ndarray] = {}
 
     def observe(k: int) -> None:
-        out = monitor.observe(data, k)
-        pending[k] = _control_row(setup, out, k, monitor.last_tau, monitor.last_saturated)
+        monitor.observe(data, k)
         if recorder is not None and recorder.pose_due(round(k * h * 1e9)):
+            # the monitor's scratch data holds the kinematics of state k
             recorder.append_pose(round(k * h * 1e9), _body_poses(monitor.scratch))
 
     def emit() -> None:
-        for j in monitor.ready():
-            row = pending.pop(j)
-            if recorder is not None:
-                recorder.append(round(j * h * 1e9), {"/monitor": monitor.row(j), "/control": row})
+        rows = monitor.ready()
+        if recorder is not None and len(rows):
+            topics = {
+                "/monitor": monitor.monitor_rows(rows),
+                "/control": control_rows(setup, monitor, rows),
+            }
+            for i, j in enumerate(rows):
+                recorder.append(round(j * h * 1e9), {t: v[i] for t, v in topics.items()})
 
     status, reason, diverged_at, steps = "completed", None, None, 0
-    saturated_steps = 0
     stepper = setup.stepper
     wall = 0.0
     try:
-        with control_callback(setup.controller) if stepper.mode == "continuous" else _null():
+        # Sampled mode runs with no callback installed: a foreign one would overwrite the hold.
+        with control_callback(setup.controller if stepper.mode == "continuous" else None):
             observe(0)
             t0 = time.perf_counter()
             for k in range(setup.n_steps):
                 setup.controller.set_time(k * h)
                 stepper.step(model, data, k)
                 steps = k + 1
-                reason = _divergence(data)
+                reason = divergence(data)
                 if reason is not None:
                     status, diverged_at = "diverged", steps * h
                     break
                 observe(steps)
-                saturated_steps += bool(monitor.saturated[steps])
                 emit()
                 if progress is not None and steps % 100 == 0:
                     progress(steps, setup.n_steps)
@@ -202,21 +218,11 @@ def run(
         sampled=sampled,
         diverged=status == "diverged",
     )
-    summary = _summary(
-        setup, monitor, verdict, status, reason, diverged_at, steps, wall, saturated_steps
-    )
+    summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if progress is not None:
         progress(steps, setup.n_steps)
     return RunResult(summary=summary, run_dir=run_dir, monitor=monitor, setup=setup)
-
-
-class _null:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
 
 
 def _body_poses(data: mujoco.MjData) -> np.ndarray:
@@ -237,12 +243,11 @@ def _summary(
     diverged_at: float | None,
     steps: int,
     wall: float,
-    saturated_steps: int,
 ) -> dict[str, Any]:
     sc = setup.scenario
-    last = monitor.series()
-    k = len(last.t) - 1
-    row = _control_row(setup, monitor.last_output, k, monitor.last_tau, monitor.last_saturated)
+    k = monitor.n_observed - 1
+    row = control_rows(setup, monitor, range(k, k + 1))[0]
+    saturated_steps = int(np.count_nonzero(monitor.saturated[1 : k + 1]))
     offsets, o = {}, 0
     for name, width in CONTROL_FIELDS:
         offsets[name] = slice(o, o + width)

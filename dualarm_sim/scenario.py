@@ -311,8 +311,9 @@ class ControllerConfig(_Record):
     registry, not here). mode: "continuous" (evaluated inside every integrator stage) |
     "sampled" (zero-order hold at rate_hz [Hz] > 0, output delayed by delay_ms [ms] >= 0; the
     period and the delay must be integer multiples of model.timestep).
-    kp [N/m] > 0 and kv [N s/m] >= 0: translational PD gains, tuples of 3 world-axis values.
-    kp_rot [N m/rad] > 0 and kv_rot [N m s/rad] >= 0: rotational PD gains.
+    kp [N/m] >= 0 and kv [N s/m] >= 0: translational PD gains, tuples of 3 world-axis values
+    (kp = 0 is allowed: a free arm; the monitor then reports V as not positive definite).
+    kp_rot [N m/rad] >= 0 and kv_rot [N m s/rad] >= 0: rotational PD gains.
     kf [-] >= 0 (3 values): PF follower force gain. force_desired [N]: PF F_d along the load
     axis, positive squeezes; force_from_targets: use F_d = model.ks * targets.squeeze (paper
     (4.47)) instead; force_steps: F_d schedule, tuple of `ForceStep`.
@@ -326,9 +327,9 @@ class ControllerConfig(_Record):
     mode: str = _f("continuous", _choice("continuous", "sampled"))
     rate_hz: float = _f(1000.0, _Num("Hz", 0.0, open_lo=True))
     delay_ms: float = _f(0.0, _Num("ms", 0.0))
-    kp: tuple[float, float, float] = _f(1000.0, _Gain3(_Num("N/m", 0.0, open_lo=True)))
+    kp: tuple[float, float, float] = _f(1000.0, _Gain3(_Num("N/m", 0.0)))
     kv: tuple[float, float, float] = _f(100.0, _Gain3(_Num("N s/m", 0.0)))
-    kp_rot: float = _f(50.0, _Num("N m/rad", 0.0, open_lo=True))
+    kp_rot: float = _f(50.0, _Num("N m/rad", 0.0))
     kv_rot: float = _f(5.0, _Num("N m s/rad", 0.0))
     kf: tuple[float, float, float] = _f(1.0, _Gain3(_Num("-", 0.0)))
     force_desired: float = _f(10.0, _Num("N"))

@@ -77,7 +77,7 @@ def test_shipped_values() -> None:
     sampled = load_scenario("sampled_delay")
     c = sampled.controller
     assert (c.mode, c.rate_hz, c.delay_ms) == ("sampled", 500.0, 2.0)
-    assert sampled.model.integrator == "implicitfast"
+    assert (sampled.model.integrator, sampled.model.timestep) == ("RK4", 0.00025)
 
 
 def test_list_scenarios_sorted_with_descriptions() -> None:

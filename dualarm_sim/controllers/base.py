@@ -49,7 +49,8 @@ class Gains:
 
 @dataclass
 class ArmsState:
-    """Measured state of both arms; index 0 = leader, 1 = follower.
+    """Measured state of both arms; index 0 = leader, 1 = follower. Arrays may carry a leading
+    batch axis (one row per state) when the monitor evaluates a block of states.
 
     p: tool positions [m] (2, 3). R: tool rotations (2, 3, 3). xdot: tool twists (2, 6).
     J: Jacobians over all dofs (2, 6, nv). p_G, R_G: load grasp frame. F_s: sensed wrench
@@ -75,8 +76,8 @@ def measure(model: mujoco.MjModel, data: mujoco.MjData, scene: Scene) -> ArmsSta
     for i, arm in enumerate(scene.arms):
         mujoco.mj_jacSite(model, data, J[i, :3], J[i, 3:], arm.tool_site)
     sites = [scene.leader.tool_site, scene.follower.tool_site]
-    p = data.site_xpos[sites].copy()
-    R = data.site_xmat[sites].reshape(2, 3, 3).copy()
+    p = data.site_xpos[sites]  # fancy indexing copies
+    R = data.site_xmat[sites].reshape(2, 3, 3)
     p_G = data.site_xpos[scene.grasp_site].copy()
     R_G = data.site_xmat[scene.grasp_site].reshape(3, 3).copy()
     F_s = spring_wrench(p_G, R_G, p[1], R[1], scene.params.ks, scene.params.kr)
@@ -104,6 +105,9 @@ class Controller:
     description: ClassVar[str] = ""
     #: which Lyapunov function of THEORY section 4 the energy monitor audits: "pp" or "pf".
     lyapunov: ClassVar[str] = "pp"
+    #: True if `law` broadcasts over a leading batch axis of state and setpoint (the monitor
+    #: then evaluates a block of states in one call; otherwise it loops over them).
+    vectorised: ClassVar[bool] = False
 
     def __init__(self, scene: Scene, gains: Gains, references: References) -> None:
         self.scene = scene
@@ -118,7 +122,11 @@ class Controller:
         self.setpoint = self.references.at(t)
 
     def law(self, state: ArmsState, setpoint: Setpoint) -> np.ndarray:
-        """Commanded tool wrenches W (2, 6), a pure function of state and setpoint."""
+        """Commanded tool wrenches W (2, 6), a pure function of state and setpoint.
+
+        With ``vectorised = True`` it must also accept arrays with a leading batch axis
+        (state.p of shape (n, 2, 3), setpoint.p_1d of shape (n, 3), ...) and return (n, 2, 6).
+        """
         raise NotImplementedError(f"controller {type(self).__name__} must implement law()")
 
     def evaluate(

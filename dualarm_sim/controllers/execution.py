@@ -24,8 +24,11 @@ from dualarm_sim.controllers.base import Controller
 
 
 @contextmanager
-def control_callback(controller: Controller) -> Iterator[None]:
-    """Install ``controller`` as MuJoCo's (process-global) control callback; restore on exit."""
+def control_callback(controller: Controller | None) -> Iterator[None]:
+    """Install ``controller`` as MuJoCo's (process-global) control callback; restore on exit.
+
+    ``None`` runs the block with no callback (sampled mode: nothing else may write ctrl).
+    """
     previous = mujoco.get_mjcb_control()
     mujoco.set_mjcb_control(controller)
     try:

@@ -21,20 +21,20 @@ from dualarm_sim.controllers.references import Setpoint
 class PositionForce(Controller):
     """PF: leader PD to its target, follower force-P on the sensed wrench; V per THEORY 4."""
 
+    vectorised = True
     name = "pf"
     lyapunov = "pf"
     description = "position-force: leader PD, follower proportional force control (paper (4.47))"
 
     def law(self, state: ArmsState, setpoint: Setpoint) -> np.ndarray:
         g = self.gains
-        W = np.empty((2, 6))
-        W[0] = pd_wrench(
-            state.p[0], state.R[0], state.xdot[0], setpoint.p_1d, setpoint.R_1d,
+        W = pd_wrench(
+            state.p, state.R, state.xdot, setpoint.p_d, setpoint.R_d,
             g.kp, g.kv, g.kp_rot, g.kv_rot,
-        )  # fmt: skip
+        )  # fmt: skip  # the follower's row is replaced by the force law below
         F_c = -state.F_s
-        W[1] = force_wrench(F_c, setpoint.F_d, g.kf)
+        W[..., 1, :] = force_wrench(F_c, setpoint.F_d, g.kf)
         if g.follower_kv or g.follower_kv_rot:
-            W[1, :3] -= g.follower_kv * state.xdot[1, :3]
-            W[1, 3:] -= g.follower_kv_rot * state.xdot[1, 3:]
+            damping = np.concatenate([np.full(3, g.follower_kv), np.full(3, g.follower_kv_rot)])
+            W[..., 1, :] -= damping * state.xdot[..., 1, :]
         return W

@@ -18,15 +18,13 @@ from dualarm_sim.controllers.references import Setpoint
 class PositionPosition(Controller):
     """PP: both arms PD-controlled to their tool targets; V is paper (4.44)."""
 
+    vectorised = True
     name = "pp"
     description = "position-position: operational-space PD + gravity compensation on both arms"
 
     def law(self, state: ArmsState, setpoint: Setpoint) -> np.ndarray:
-        g = self.gains
-        W = np.empty((2, 6))
-        targets = ((setpoint.p_1d, setpoint.R_1d), (setpoint.p_2d, setpoint.R_2d))
-        for i, (p_d, R_d) in enumerate(targets):
-            W[i] = pd_wrench(
-                state.p[i], state.R[i], state.xdot[i], p_d, R_d, g.kp, g.kv, g.kp_rot, g.kv_rot
-            )
-        return W
+        g = self.gains  # both arms at once: the arm axis broadcasts like a batch axis
+        return pd_wrench(
+            state.p, state.R, state.xdot, setpoint.p_d, setpoint.R_d,
+            g.kp, g.kv, g.kp_rot, g.kv_rot,
+        )  # fmt: skip

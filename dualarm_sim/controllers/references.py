@@ -19,6 +19,8 @@ class Setpoint:
     p_1d, p_2d: desired tool positions of leader and follower [m], (3,).
     R_1d, R_2d: desired tool rotations, (3, 3).
     F_d: desired follower wrench in the paper's sign (F_c = -F_s) [N, N m], (6,).
+    p_d, R_d (derived): the two arms' targets stacked, (2, 3) and (2, 3, 3).
+    Arrays may carry a leading batch axis (`References.gather`).
     """
 
     p_1d: np.ndarray
@@ -26,6 +28,12 @@ class Setpoint:
     p_2d: np.ndarray
     R_2d: np.ndarray
     F_d: np.ndarray
+
+    def __post_init__(self) -> None:
+        # Both arms' targets stacked on an arm axis, (..., 2, 3) and (..., 2, 3, 3), so a law
+        # can treat the two arms as one batch.
+        object.__setattr__(self, "p_d", np.stack([self.p_1d, self.p_2d], axis=-2))
+        object.__setattr__(self, "R_d", np.stack([self.R_1d, self.R_2d], axis=-3))
 
 
 @dataclass(frozen=True)
@@ -42,3 +50,12 @@ class References:
 
     def at(self, t: float) -> Setpoint:
         return self.setpoints[self.index_at(t)]
+
+    def gather(self, segments: np.ndarray) -> Setpoint:
+        """Setpoints of the given segment indices stacked along a leading axis, (n, ...)."""
+        return Setpoint(
+            *(
+                np.stack([getattr(sp, name) for sp in self.setpoints])[segments]
+                for name in ("p_1d", "R_1d", "p_2d", "R_2d", "F_d")
+            )
+        )

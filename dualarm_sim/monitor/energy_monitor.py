@@ -16,12 +16,27 @@ Power balance at each state x_k (THEORY section 4):
 * residual: what the V formula does not explain (integration error, unmodelled power such as
   a wrong gravity model).
 
+``dKdt``, the rate of change of V's kinetic part, is the gross power exchanged between motion
+and the potentials; the verdict uses it to scale the residual (it is never zero while anything
+moves, unlike the dissipation, which is zero for an undamped system).
+
 measured dV/dt uses a five-point stencil (fourth order, like RK4; a trapezoid would be O(h^2)
-and hide RK4's accuracy, MUJOCO_NOTES), centred where possible and one-sided at the ends. All
-five values are evaluated against the setpoint of the step being audited, so a setpoint jump
-does not enter the derivative; it is booked as ``P_setpoint`` = (V_after - V_before) / h at
-the jump step, and stencils that straddle a jump (the dynamics have a kink there) are left out
-of the audit statistics (``audited`` is False there).
+and hide RK4's accuracy, MUJOCO_NOTES), centred where possible and one-sided at the ends of
+a smooth interval. All five values are evaluated against the setpoint of the step being
+audited, so a setpoint jump does not enter the derivative; it is booked as ``P_setpoint`` =
+(V_after - V_before) / h at the jump step, and stencils that straddle a jump (the dynamics have
+a kink there) are left out of the audit statistics (``audited`` is False there).
+
+In sampled mode the applied torque jumps at every sample, so dV/dt has a kink there too: each
+stencil stays inside one hold interval (the steps with the same held torque; state k belongs to
+the interval of step k - 1, whose torque it is audited with). An interval shorter than four
+physics steps leaves its states unaudited: give the physics at least four steps per control
+period (e.g. 0.25 ms steps for a 1 kHz controller).
+
+Cost: the per-step work (`observe`) is only what needs MuJoCo: kinematics, Jacobians, M qd,
+gravity compensation and energies, copied into block buffers. Everything else (the law at each
+state, V, the powers) is computed for a whole block at once with numpy, which is what keeps the
+monitor near the cost of the physics step (benchmarks/bench_pipeline.py).
 """
 
 from __future__ import annotations
@@ -31,7 +46,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from dualarm_sim.controllers.base import Controller, ControlOutput
+from dualarm_sim.controllers.base import ArmsState, Controller
+from dualarm_sim.controllers.laws import spring_wrench
 from dualarm_sim.controllers.references import References
 from dualarm_sim.monitor.lyapunov import (
     Geometry,
@@ -48,14 +64,16 @@ MONITOR_FIELDS: tuple[tuple[str, int], ...] = (
     ("V_potential", 1),
     ("dVdt", 1),
     ("dVdt_predicted", 1),
+    ("dKdt", 1),
     ("P_joint_damping", 1),
     ("P_saturation", 1),
     ("P_follower_damping", 1),
     ("P_injected", 1),
     ("P_sampling", 1),
-    ("P_setpoint", 1),
+    ("P_setpoint", 1),  # a jump of V at a setpoint step, as power over that step
     ("P_known", 1),
     ("residual", 1),
+    ("audited", 1),
     ("energy_mujoco_kinetic", 1),
     ("energy_mujoco_spring", 1),
     ("V_spring", 1),
@@ -78,10 +96,10 @@ _STENCILS = np.array(
 
 @dataclass
 class MonitorSeries:
-    """All monitor series, one row per state k = 0..n (t_k = k h). Arrays of shape (n+1,)
-    unless noted; powers [W], energies [J]. ``audited``: bool, the step enters the audit.
-    ``speed``: (n+1, 2, 2) tool linear [m/s] and angular [rad/s] speed per arm.
-    ``p_tool``: (n+1, 2, 3) tool positions [m]. ``saturated``: (n+1,) bool, any joint clamped."""
+    """All monitor series, one row per observed state k (t_k = k h). Arrays (n,) unless noted;
+    powers [W], energies [J]. ``audited``: bool, the step enters the audit statistics.
+    ``speed``: (n, 2, 2) tool linear [m/s] and angular [rad/s] speed per arm.
+    ``p_tool``: (n, 2, 3) tool positions [m]. ``saturated``: (n,) bool, any joint clamped."""
 
     t: np.ndarray
     fields: dict[str, np.ndarray]
@@ -92,10 +110,16 @@ class MonitorSeries:
 
 
 class EnergyMonitor:
-    """Computes V, dV/dt and the power balance of one run, streaming with a two-step lag.
+    """Computes V, dV/dt and the power balance of one run, block by block.
 
-    ``observe(data, k)`` takes the state after k steps; ``ready()`` then yields the indices
-    whose dV/dt is final (k - 2 while running, everything after ``finish()``).
+    ``observe(data, k)`` takes the state after k steps (k = 0..n_steps, in order); ``ready()``
+    returns the indices whose rows became final since the last call (while running, a block
+    at a time, two steps behind the last processed state; everything after ``finish()``).
+
+    Besides the monitor fields it keeps, per state, what the run's /control topic logs: the
+    law's wrenches ``W`` (n, 2, 6) [N, N m], the sensed wrench ``F_s`` (n, 6), the applied joint
+    torque incl. gravity compensation after clamping ``tau`` (n, nv) [N m], per-joint
+    saturation ``saturated_joint`` (n, nv), tool poses, ``qpos`` and ``qvel``.
     """
 
     def __init__(
@@ -107,163 +131,264 @@ class EnergyMonitor:
         *,
         n_steps: int,
         sampled: bool,
+        block_steps: int = 500,
     ) -> None:
         self.scene = scene
-        self.model = scene.model
+        self.model = m = scene.model
         self.controller = controller
         self.references = references
         self.form = form
         self.sampled = sampled
-        self.h = float(self.model.opt.timestep)
-        self.scratch = mujoco.MjData(self.model)
+        self.h = float(m.opt.timestep)
+        self.scratch = mujoco.MjData(m)
         n = n_steps + 1
-        self.n = n
-        self.fields = {name: np.zeros(n) for name, _ in MONITOR_FIELDS}
+        nv = m.nv
         self.t = np.arange(n) * self.h
+        self.fields = {name: np.zeros(n) for name, _ in MONITOR_FIELDS if name != "audited"}
         self.segment = np.zeros(n, dtype=int)
+        self.hold = np.zeros(n, dtype=int)  # hold-interval id of each state (sampled mode)
         self.audited = np.zeros(n, dtype=bool)
         self.speed = np.zeros((n, 2, 2))
-        self.p_tool = np.zeros((n, 2, 3))
         self.saturated = np.zeros(n, dtype=bool)
-        self._geo: list[Geometry | None] = [None] * n
+        self.saturated_joint = np.zeros((n, nv), dtype=bool)
+        self.p = np.zeros((n, 2, 3))
+        self.R = np.zeros((n, 2, 3, 3))
+        self.p_G = np.zeros((n, 3))
+        self.R_G = np.zeros((n, 3, 3))
+        self.qpos = np.zeros((n, m.nq))
+        self.qvel = np.zeros((n, nv))
+        self.W = np.zeros((n, 2, 6))
+        self.F_s = np.zeros((n, 6))
+        self.tau = np.zeros((n, nv))
         self._kin_w = np.zeros(n)
-        self._last = -1  # last observed index
-        self._emitted = 0  # next index to emit
+        # Per-block buffers of what only MuJoCo can compute.
+        B = block_steps
+        self._block = B
+        self._J = np.zeros((B, 2, 6, nv))
+        self._Mqd = np.zeros((B, nv))
+        self._gravcomp = np.zeros((B, nv))
+        self._ctrl = np.zeros((B, nv))
+        self._energy = np.zeros((B, 2))
+        self._block_start = 0  # first state index in the block buffers
+        self._observed = 0  # states observed so far
+        self._processed = 0  # states whose per-state quantities are computed
+        self._emitted = 0  # states returned by ready()
         self._finished = False
+        self._previous_ctrl = np.zeros(nv)
+        self._sites = np.array([scene.leader.tool_site, scene.follower.tool_site])
+        self._ctrl_adr = np.concatenate([scene.leader.ctrl_adr, scene.follower.ctrl_adr])
+        self._dof_adr = np.concatenate([scene.leader.dof_adr, scene.follower.dof_adr])
         w1, w2 = form.kinetic_weights
-        scene_dofs = (scene.leader.dof_adr, scene.follower.dof_adr)
-        self._w_dof = np.zeros(self.model.nv)
-        for w, dofs in zip((w1, w2), scene_dofs, strict=True):
-            self._w_dof[dofs] = w
-        self._damping = self.model.dof_damping.copy()
-        self._limit = np.zeros(self.model.nv)
+        self._w_dof = np.zeros(nv)
+        self._w_dof[scene.leader.dof_adr] = w1
+        self._w_dof[scene.follower.dof_adr] = w2
+        self._damping = m.dof_damping.copy()
+        self._limit = np.full(nv, np.inf)
         for arm in scene.arms:
             self._limit[arm.dof_adr] = arm.torque_limit
-        self._gravity_mass = self.model.body_mass.copy()
+        self._mass = m.body_mass.copy()
 
-    # -- per-state evaluation ---------------------------------------------------------------
-    def observe(self, data: mujoco.MjData, k: int) -> ControlOutput:
-        """Evaluate the state after k steps (k = 0 is the initial state).
-
-        Returns the control law's output at that state (the runner logs it); also kept as
-        ``last_output`` with ``last_tau`` (applied joint torque incl. gravity compensation,
-        after clamping, (nv,) [N m]) and ``last_saturated`` ((nv,) bool).
-        """
-        m, s, f = self.model, self.scratch, self.fields
+    # -- per step: only what needs MuJoCo ---------------------------------------------------
+    def observe(self, data: mujoco.MjData, k: int) -> None:
+        """Capture the state after k steps (k = 0 is the initial state)."""
+        if k != self._observed:
+            raise ValueError(
+                f"states must be observed in order: expected {self._observed}, got {k}"
+            )
+        m, s = self.model, self.scratch
+        b = k - self._block_start
         s.qpos[:] = data.qpos
         s.qvel[:] = data.qvel
-        s.time = data.time
         mujoco.mj_fwdPosition(m, s)
         mujoco.mj_fwdVelocity(m, s)
         mujoco.mj_energyPos(m, s)
         mujoco.mj_energyVel(m, s)
-        seg = self.references.index_at(k * self.h)
-        self.segment[k] = seg
-        sp = self.references.setpoints[seg]
-        out = self.controller.evaluate(m, s, sp)
-        st = out.state
-        geo = Geometry(p=st.p, R=st.R, p_G=st.p_G, R_G=st.R_G)
-        self._geo[k] = geo
-        qd = st.qvel
-        Mqd = np.empty(m.nv)
-        mujoco.mj_mulM(m, s, Mqd, qd)
-        kin = 0.5 * qd * Mqd  # per-dof contributions; block-diagonal M -> exact per arm
-        self._kin_w[k] = float(self._w_dof @ kin)
-        U = potential(self.form, geo, sp)
-        f["V_kinetic"][k] = self._kin_w[k]
-        f["V_potential"][k] = U
-        f["V"][k] = self._kin_w[k] + U
-        f["kinetic_joint_space"][k] = float(kin.sum())
-        f["V_spring"][k] = spring_energy(geo, self.form.ks, self.form.kr)
-        # MuJoCo's own energies: kinetic, and potential minus gravity = tendon springs.
-        U_grav = -float(self._gravity_mass @ (s.xipos @ m.opt.gravity))
-        f["energy_mujoco_kinetic"][k] = s.energy[1]
-        f["energy_mujoco_spring"][k] = s.energy[0] - U_grav
-        # Power balance.
-        wq = self._w_dof * qd
-        f["dVdt_predicted"][k] = predicted_dissipation(self.form, st.xdot)
+        self.qpos[k] = s.qpos
+        self.qvel[k] = s.qvel
+        self.p[k] = s.site_xpos[self._sites]
+        self.R[k] = s.site_xmat[self._sites].reshape(2, 3, 3)
+        self.p_G[k] = s.site_xpos[self.scene.grasp_site]
+        self.R_G[k] = s.site_xmat[self.scene.grasp_site].reshape(3, 3)
+        J = self._J[b]
+        for i, site in enumerate(self._sites):
+            mujoco.mj_jacSite(m, s, J[i, :3], J[i, 3:], site)
+        mujoco.mj_mulM(m, s, self._Mqd[b], s.qvel)
+        self._gravcomp[b] = s.qfrc_gravcomp
+        # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
+        self._energy[b, 0] = s.energy[1]
+        self._energy[b, 1] = s.energy[0] + self._mass @ (s.xipos @ m.opt.gravity)
+        if self.sampled:
+            # data.ctrl is the torque held during step k - 1; state 0 gets step 0's (below).
+            ctrl = self._ctrl[b]
+            ctrl[self._dof_adr] = data.ctrl[self._ctrl_adr]
+            if k == 1:
+                self._ctrl[b - 1] = ctrl
+            elif k > 1:
+                self.hold[k] = self.hold[k - 1] + int(np.any(ctrl != self._previous_ctrl))
+            self._previous_ctrl = ctrl.copy()
+        self.segment[k] = self.references.index_at(k * self.h)
+        self._observed = k + 1
+        if b + 1 == self._block:
+            self._process()
+
+    # -- per block: everything else, vectorised ---------------------------------------------
+    def _process(self) -> None:
+        lo, hi = self._block_start, self._observed
+        if hi <= lo:
+            return
+        nb = hi - lo
+        J, Mqd = self._J[:nb], self._Mqd[:nb]
+        qvel = self.qvel[lo:hi]
+        xdot = np.einsum("baij,bj->bai", J, qvel)
+        geo = Geometry(p=self.p[lo:hi], R=self.R[lo:hi], p_G=self.p_G[lo:hi], R_G=self.R_G[lo:hi])
+        F_s = spring_wrench(geo.p_G, geo.R_G, geo.p[:, 1], geo.R[:, 1], self.form.ks, self.form.kr)
+        state = ArmsState(
+            p=geo.p, R=geo.R, xdot=xdot, J=J, p_G=geo.p_G, R_G=geo.R_G, F_s=F_s, qvel=qvel
+        )
+        segs = self.segment[lo:hi]
+        sp = self.references.gather(segs)
+        W = self._law(state, segs)
         g = self.controller.gains
-        f["P_joint_damping"][k] = -float(wq @ (self._damping * qd))
-        f["P_injected"][k] = g.joint_power_injection * float(wq @ qd)
+        tau_law = np.einsum("baij,bai->bj", J, W) + g.joint_power_injection * qvel
+        kin = 0.5 * qvel * Mqd  # per-dof; M is block diagonal, so per-arm sums are exact
+        kin_w = kin @ self._w_dof
+        U = potential(self.form, geo, sp)
+        f = {name: v[lo:hi] for name, v in self.fields.items()}
+        self._kin_w[lo:hi] = kin_w
+        f["V_kinetic"][:] = kin_w
+        f["V_potential"][:] = U
+        f["V"][:] = kin_w + U
+        f["kinetic_joint_space"][:] = kin.sum(axis=1)
+        f["V_spring"][:] = spring_energy(geo, self.form.ks, self.form.kr)
+        f["energy_mujoco_kinetic"][:] = self._energy[:nb, 0]
+        f["energy_mujoco_spring"][:] = self._energy[:nb, 1]
+        wq = self._w_dof * qvel
+        f["dVdt_predicted"][:] = predicted_dissipation(self.form, xdot)
+        f["P_joint_damping"][:] = -np.sum(wq * self._damping * qvel, axis=1)
+        f["P_injected"][:] = g.joint_power_injection * np.sum(wq * qvel, axis=1)
         if self.form.strategy == "pf" and (g.follower_kv or g.follower_kv_rot):
-            v2 = st.xdot[1]
-            f["P_follower_damping"][k] = -self.form.kinetic_weights[1] * (
-                g.follower_kv * float(v2[:3] @ v2[:3]) + g.follower_kv_rot * float(v2[3:] @ v2[3:])
+            v2 = xdot[:, 1]
+            f["P_follower_damping"][:] = -self.form.kinetic_weights[1] * (
+                g.follower_kv * np.sum(v2[:, :3] ** 2, axis=1)
+                + g.follower_kv_rot * np.sum(v2[:, 3:] ** 2, axis=1)
             )
-        tau_law = out.tau
         tau_cmd = tau_law
         if self.sampled:
-            tau_cmd = np.zeros(m.nv)
-            for arm in self.scene.arms:
-                tau_cmd[arm.dof_adr] = data.ctrl[arm.ctrl_adr]
-            f["P_sampling"][k] = float(wq @ (tau_cmd - tau_law))
-        total = tau_cmd + s.qfrc_gravcomp
+            tau_cmd = self._ctrl[:nb]
+            f["P_sampling"][:] = np.sum(wq * (tau_cmd - tau_law), axis=1)
+        total = tau_cmd + self._gravcomp[:nb]
         clamped = np.clip(total, -self._limit, self._limit)
-        self.last_output, self.last_tau, self.last_saturated = out, clamped, clamped != total
-        self.saturated[k] = bool(np.any(self.last_saturated))
-        f["P_saturation"][k] = float(wq @ (clamped - total))
-        f["P_known"][k] = sum(f[name][k] for name in _POWER_TERMS)
-        for i in range(2):
-            self.speed[k, i, 0] = np.linalg.norm(st.xdot[i, :3])
-            self.speed[k, i, 1] = np.linalg.norm(st.xdot[i, 3:])
-        self.p_tool[k] = st.p
-        if k > 0 and self.segment[k] != self.segment[k - 1]:
-            U_before = potential(self.form, geo, self.references.setpoints[self.segment[k - 1]])
-            f["P_setpoint"][k] = (U - U_before) / self.h
-        self._last = k
-        return out
+        f["P_saturation"][:] = np.sum(wq * (clamped - total), axis=1)
+        f["P_known"][:] = sum(f[name] for name in _POWER_TERMS)
+        self.saturated_joint[lo:hi] = clamped != total
+        self.saturated[lo:hi] = np.any(clamped != total, axis=1)
+        self.tau[lo:hi] = clamped
+        self.W[lo:hi] = W
+        self.F_s[lo:hi] = F_s
+        self.speed[lo:hi, :, 0] = np.linalg.norm(xdot[:, :, :3], axis=2)
+        self.speed[lo:hi, :, 1] = np.linalg.norm(xdot[:, :, 3:], axis=2)
+        for k in range(max(lo, 1), hi):
+            if self.segment[k] != self.segment[k - 1]:
+                U_before = self._U_against(k, self.segment[k - 1])
+                self.fields["P_setpoint"][k] = (self.fields["V_potential"][k] - U_before) / self.h
+        self._processed = hi
+        self._block_start = hi
 
-    # -- derivative and audit ---------------------------------------------------------------
-    def _V_against(self, j: int, seg: int) -> float:
-        if self.segment[j] == seg:
-            return float(self.fields["V"][j])
-        geo = self._geo[j]
-        assert geo is not None
-        return float(self._kin_w[j] + potential(self.form, geo, self.references.setpoints[seg]))
+    def _law(self, state: ArmsState, segs: np.ndarray) -> np.ndarray:
+        if self.controller.vectorised:
+            return self.controller.law(state, self.references.gather(segs))
+        rows = []
+        for b, seg in enumerate(segs):
+            one = ArmsState(*(getattr(state, f)[b] for f in ArmsState.__dataclass_fields__))
+            rows.append(self.controller.law(one, self.references.setpoints[seg]))
+        return np.array(rows)
 
-    def _finalise(self, k: int) -> None:
-        last = self._last
-        lo = min(max(k - 2, 0), max(last - 4, 0))
-        window = range(lo, min(lo + 5, last + 1))
-        seg = self.segment[k]
-        if len(window) < 5:  # fewer than five states in the whole run
-            dV = np.gradient([self._V_against(j, seg) for j in window], self.h)
-            dVdt = float(dV[k - lo])
-            smooth = False
+    def _U_against(self, j: int, seg: int) -> float:
+        geo = Geometry(p=self.p[j], R=self.R[j], p_G=self.p_G[j], R_G=self.R_G[j])
+        return float(potential(self.form, geo, self.references.setpoints[seg]))
+
+    def _V_window(self, lo: int, seg: int) -> np.ndarray:
+        V = self.fields["V"][lo : lo + 5].copy()
+        for j in np.flatnonzero(self.segment[lo : lo + 5] != seg):
+            V[j] = self._kin_w[lo + j] + self._U_against(lo + j, seg)
+        return V
+
+    def _derivatives(self, start: int, stop: int) -> None:
+        """dV/dt, dK/dt and the residual for states start..stop-1 (their windows are known)."""
+        f, h, last = self.fields, self.h, self._processed - 1
+        if last < 4:  # fewer than five states in the whole run
+            if last >= 1:
+                f["dVdt"][: last + 1] = np.gradient(f["V"][: last + 1], h)
+                f["dKdt"][: last + 1] = np.gradient(self._kin_w[: last + 1], h)
+            self.audited[: last + 1] = False
         else:
-            values = np.array([self._V_against(j, seg) for j in window])
-            dVdt = float(_STENCILS[k - lo] @ values) / (12.0 * self.h)
-            smooth = bool(np.all(self.segment[lo : lo + 5] == seg))
-        f = self.fields
-        f["dVdt"][k] = dVdt
-        f["residual"][k] = dVdt - f["dVdt_predicted"][k] - f["P_known"][k]
-        self.audited[k] = smooth
+            self._changes = np.flatnonzero(np.diff(self.hold[: last + 1])) + 1
+            for k in range(start, stop):
+                first, end = self._interval(k, last)
+                lo = min(max(k - 2, first), end - 4)
+                if lo < first:  # interval shorter than four steps: no stencil fits inside
+                    lo = min(max(k - 2, 0), last - 4)
+                    inside = False
+                else:
+                    inside = True
+                stencil = _STENCILS[k - lo]
+                seg = self.segment[k]
+                smooth = inside and bool(np.all(self.segment[lo : lo + 5] == seg))
+                V = f["V"][lo : lo + 5] if smooth else self._V_window(lo, seg)
+                f["dVdt"][k] = float(stencil @ V) / (12.0 * h)
+                f["dKdt"][k] = float(stencil @ self._kin_w[lo : lo + 5]) / (12.0 * h)
+                self.audited[k] = smooth
+        sl = slice(start, stop)
+        f["residual"][sl] = f["dVdt"][sl] - f["dVdt_predicted"][sl] - f["P_known"][sl]
+
+    def _interval(self, k: int, last: int) -> tuple[int, int]:
+        """First and last state of the smooth (hold) interval that state k is audited in."""
+        if not self.sampled:
+            return 0, last
+        changes = self._changes  # states at which a new hold interval's first step ends
+        i = int(np.searchsorted(changes, k, side="right"))  # intervals begun at or before k
+        first = int(changes[i - 1]) - 1 if i > 0 else 0
+        end = int(changes[i]) - 1 if i < len(changes) else last
+        return first, end
 
     def ready(self) -> range:
-        """Indices whose rows are final since the last call; their dV/dt is computed here."""
-        upto = self._last + 1 if self._finished else self._last - 1
+        """Indices whose rows became final since the last call."""
+        if self._finished:
+            self._process()
+            upto = self._processed
+        else:  # a one-sided stencil at the start of an interval reaches four states ahead
+            upto = max(self._processed - 4, 0)
         start = self._emitted
-        for k in range(start, max(upto, start)):
-            self._finalise(k)
-        self._emitted = max(upto, start)
-        return range(start, self._emitted)
+        if upto > start:
+            self._derivatives(start, upto)
+            self._emitted = upto
+        return range(start, max(upto, start))
 
     def finish(self) -> None:
         """No more states are coming (end of run, divergence or interrupt)."""
         self._finished = True
 
-    def row(self, k: int) -> np.ndarray:
-        """The /monitor row of state k, fields in MONITOR_FIELDS order, (len(MONITOR_FIELDS),)."""
-        return np.array([self.fields[name][k] for name, _ in MONITOR_FIELDS])
+    @property
+    def n_observed(self) -> int:
+        return self._observed
+
+    def monitor_rows(self, rows: range) -> np.ndarray:
+        """/monitor rows of the given states, fields in MONITOR_FIELDS order, (n, 18)."""
+        sl = slice(rows.start, rows.stop)
+        columns = [
+            self.audited[sl].astype(float) if name == "audited" else self.fields[name][sl]
+            for name, _ in MONITOR_FIELDS
+        ]
+        return np.stack(columns, axis=1)
 
     def series(self) -> MonitorSeries:
-        """Everything observed so far (truncated to the observed states)."""
-        n = self._last + 1
+        """Everything final so far (call after ``finish()`` + ``ready()`` for the whole run)."""
+        n = self._emitted
         return MonitorSeries(
             t=self.t[:n],
             fields={name: v[:n] for name, v in self.fields.items()},
             audited=self.audited[:n],
             speed=self.speed[:n],
-            p_tool=self.p_tool[:n],
+            p_tool=self.p[:n],
             saturated=self.saturated[:n],
         )

@@ -55,52 +55,56 @@ class LyapunovForm:
 
 @dataclass(frozen=True)
 class Geometry:
-    """Positions [m] and rotations of the two tool frames (index 0 leader) and the grasp frame."""
+    """Tool frames (index 0 leader) and the grasp frame; arrays may carry a leading batch axis.
 
-    p: np.ndarray  # (2, 3)
-    R: np.ndarray  # (2, 3, 3)
-    p_G: np.ndarray  # (3,)
-    R_G: np.ndarray  # (3, 3)
-
-
-def pd_potential(p: np.ndarray, R: np.ndarray, p_d: np.ndarray, R_d: np.ndarray, g: Gains) -> float:
-    """1/2 e^T Kp e incl. the orientation potential [J]; e = x - x_d."""
-    e = p - p_d
-    return 0.5 * float(e @ (g.kp * e)) + orientation_potential(R, R_d, g.kp_rot)
-
-
-def potential(form: LyapunovForm, geo: Geometry, sp: Setpoint) -> float:
-    """The potential part of V [J] for this geometry and setpoint."""
-    g = form.gains
-    U = pd_potential(geo.p[0], geo.R[0], sp.p_1d, sp.R_1d, g)
-    d = geo.p_G - geo.p[1]
-    U_rot_spring = orientation_potential(geo.R_G, geo.R[1], form.kr)
-    if form.strategy == "pf":
-        F_star = form.force_star(sp.F_d)[:3]
-        w = -d
-        s_star = F_star / form.ks
-        U += 0.5 * form.ks * float((w - s_star) @ (w - s_star)) + U_rot_spring
-        U -= float(F_star @ (geo.p_G - form.p_G_home))
-    else:
-        U += pd_potential(geo.p[1], geo.R[1], sp.p_2d, sp.R_2d, g)
-        U += 0.5 * form.ks * float(d @ d) + U_rot_spring
-    return U
-
-
-def spring_energy(geo: Geometry, ks: float, kr: float) -> float:
-    """Sensor spring energy 1/2 ks |d|^2 + kr (1 - cos theta) [J] (for the MuJoCo cross-check)."""
-    d = geo.p_G - geo.p[1]
-    return 0.5 * ks * float(d @ d) + orientation_potential(geo.R_G, geo.R[1], kr)
-
-
-def predicted_dissipation(form: LyapunovForm, xdot: np.ndarray) -> float:
-    """The paper's dV/dt [W]: PP (4.46) -xd1^T Kv xd1 - xd2^T Kv xd2; PF (4.59) -xd1^T Kv xd1.
-
-    xdot: tool twists (2, 6); each xd^T Kv xd includes kv_rot |w|^2.
+    p: positions [m] (..., 2, 3); R: rotations (..., 2, 3, 3); p_G (..., 3); R_G (..., 3, 3).
     """
+
+    p: np.ndarray
+    R: np.ndarray
+    p_G: np.ndarray
+    R_G: np.ndarray
+
+
+def pd_potential(
+    p: np.ndarray, R: np.ndarray, p_d: np.ndarray, R_d: np.ndarray, g: Gains
+) -> np.ndarray:
+    """1/2 e^T Kp e incl. the orientation potential [J], (...); e = x - x_d."""
+    e = p - p_d
+    return 0.5 * np.sum(e * g.kp * e, axis=-1) + orientation_potential(R, R_d, g.kp_rot)
+
+
+def potential(form: LyapunovForm, geo: Geometry, sp: Setpoint) -> np.ndarray:
+    """The potential part of V [J], shape (...), for this geometry and setpoint."""
     g = form.gains
-    arms = (0,) if form.strategy == "pf" else (0, 1)
-    return -sum(
-        float(xdot[i, :3] @ (g.kv * xdot[i, :3])) + g.kv_rot * float(xdot[i, 3:] @ xdot[i, 3:])
-        for i in arms
+    p_1, p_2 = geo.p[..., 0, :], geo.p[..., 1, :]
+    R_1, R_2 = geo.R[..., 0, :, :], geo.R[..., 1, :, :]
+    U = pd_potential(p_1, R_1, sp.p_1d, sp.R_1d, g)
+    d = geo.p_G - p_2
+    U_rot_spring = orientation_potential(geo.R_G, R_2, form.kr)
+    if form.strategy == "pf":
+        F_star = form.force_star(sp.F_d)[..., :3]
+        w_minus_s = -d - F_star / form.ks  # w - s*, with w = -d
+        U = U + 0.5 * form.ks * np.sum(w_minus_s * w_minus_s, axis=-1) + U_rot_spring
+        return U - np.sum(F_star * (geo.p_G - form.p_G_home), axis=-1)
+    U = U + pd_potential(p_2, R_2, sp.p_2d, sp.R_2d, g)
+    return U + 0.5 * form.ks * np.sum(d * d, axis=-1) + U_rot_spring
+
+
+def spring_energy(geo: Geometry, ks: float, kr: float) -> np.ndarray:
+    """Sensor spring energy 1/2 ks |d|^2 + kr (1 - cos theta) [J], (...)."""
+    d = geo.p_G - geo.p[..., 1, :]
+    return 0.5 * ks * np.sum(d * d, axis=-1) + orientation_potential(
+        geo.R_G, geo.R[..., 1, :, :], kr
     )
+
+
+def predicted_dissipation(form: LyapunovForm, xdot: np.ndarray) -> np.ndarray:
+    """The paper's dV/dt [W], (...): PP (4.46) -xd1^T Kv xd1 - xd2^T Kv xd2; PF (4.59)
+    -xd1^T Kv xd1. xdot: tool twists (..., 2, 6); each xd^T Kv xd includes kv_rot |w|^2."""
+    g = form.gains
+    kv6 = np.concatenate([g.kv, np.full(3, g.kv_rot)])
+    per_arm = np.sum(kv6 * xdot * xdot, axis=-1)  # (..., 2)
+    if form.strategy == "pf":
+        return -per_arm[..., 0]
+    return -(per_arm[..., 0] + per_arm[..., 1])

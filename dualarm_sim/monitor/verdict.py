@@ -20,7 +20,12 @@ Tolerances and why:
   order: their residual is 2-4 % at 1 ms (MUJOCO_NOTES) and halves with dt, so 0.1. Sampled
   control makes the applied torque jump at each sample: the stencil straddles those kinks
   (error O(h)), so sampled runs get the first-order tolerance too.
-* dV/dt tolerance at step k: AUDIT_REL_TOL * (|predicted| + |known|) + POS_ABS_TOL_W +
+* Relative residuals are rms(residual) / rms(scale) and max|residual| / max(scale) over the
+  audited steps, with scale = |predicted| + |known| + |dK/dt|: the power flows the audit has to
+  explain (dK/dt, the kinetic/potential exchange, keeps the scale honest when nothing
+  dissipates).
+* dV/dt tolerance at step k: AUDIT_REL_TOL * (max of scale over k-4..k+4, the reach of a
+  stencil) + POS_ABS_TOL_W +
   ROUNDOFF * max|V| / h (the stencil amplifies round-off of V by ~1.5/h). A step beyond it is a
   positive dV/dt the integration error cannot explain.
 * Convergence: tool speeds below 1e-3 m/s and 1e-2 rad/s and tool positions within 1e-3 m of
@@ -157,15 +162,23 @@ def decide(
     V, dVdt = f["V"], f["dVdt"]
     h = float(scene.model.opt.timestep)
     audited = series.audited & np.isfinite(dVdt)
-    scale = np.abs(f["dVdt_predicted"]) + np.abs(f["P_known"])
+    # The power flows the audit explains: dissipation, known terms and the kinetic/potential
+    # exchange. The residual is judged against them (an undamped system has no dissipation).
+    scale = np.abs(f["dVdt_predicted"]) + np.abs(f["P_known"]) + np.abs(f["dKdt"])
     tol_rel = SAMPLED_AUDIT_REL_TOL if sampled else AUDIT_REL_TOL[integrator]
     vmax = float(np.max(np.abs(V))) if V.size else 0.0
-    tol_pos = tol_rel * scale + POS_ABS_TOL_W + ROUNDOFF * vmax / h
+    # A stencil's error depends on the power flows over its whole window (up to four steps
+    # either side), so the tolerance at k scales with their maximum there.
+    window_scale = scale.copy()
+    for shift in range(1, 5):
+        window_scale[shift:] = np.maximum(window_scale[shift:], scale[:-shift])
+        window_scale[:-shift] = np.maximum(window_scale[:-shift], scale[shift:])
+    tol_pos = tol_rel * window_scale + POS_ABS_TOL_W + ROUNDOFF * vmax / h
     excess = np.where(audited, dVdt - tol_pos, -np.inf)
     positive = excess > 0
     first = float(series.t[np.argmax(positive)]) if positive.any() else None
     res = f["residual"][audited]
-    ref = (f["dVdt_predicted"] + f["P_known"])[audited]
+    ref = scale[audited]
     rms_ref = float(np.sqrt(np.mean(ref**2))) if ref.size else 0.0
     max_ref = float(np.max(np.abs(ref))) if ref.size else 0.0
     floor = POS_ABS_TOL_W + ROUNDOFF * vmax / h
