@@ -209,8 +209,8 @@ def read_run(path: str | Path, *, recover: bool = True) -> RecordedRun:
         tf_pose = _decode_tf(
             [payloads[cid][i] for i in order], schemas[channels[cid].schema_id], header.body_names
         )
-    if not complete and n:
-        keep = tf_t <= t_ns[-1]  # poses beyond the last complete step belong to a lost block
+    if not complete:  # poses after the last complete step belong to a lost block
+        keep = tf_t <= t_ns[-1] if n else np.zeros(len(tf_t), bool)
         tf_t, tf_pose = tf_t[keep], tf_pose[keep]
     close = metadata.get(META_CLOSE)
     return RecordedRun(
@@ -250,9 +250,12 @@ def _header_from_records(
     topics = {t: tuple((str(n), int(w)) for n, w in fields) for t, fields in topics_json}
     if ATTACH_XML not in attachments:
         raise ValueError(f"no '{ATTACH_XML}' attachment: cannot rebuild the header")
+    run_meta = metadata.get(META_RUN, {})
+    order = json.loads(layout.get("metadata_keys", "[]"))
+    run_meta = {k: run_meta[k] for k in order if k in run_meta} | run_meta
     return RunHeader(
         run_name=layout["run_name"],
-        metadata=metadata.get(META_RUN, {}),
+        metadata=run_meta,
         model_xml=attachments[ATTACH_XML].decode(),
         model_mjb=attachments.get(ATTACH_MJB, b""),
         topics=topics,

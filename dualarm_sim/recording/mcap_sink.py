@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import foxglove
@@ -51,6 +52,8 @@ def layout_metadata(header: RunHeader) -> dict[str, str]:
         "run_name": header.run_name,
         "topics": json.dumps([[t, [list(f) for f in lay]] for t, lay in header.topics.items()]),
         "body_names": json.dumps(list(header.body_names)),
+        # MCAP metadata maps come back sorted; this restores the header's key order
+        "metadata_keys": json.dumps(list(header.metadata)),
         "tf_topic": TF_TOPIC,
         "tf_parent_frame": "world",
     }
@@ -152,7 +155,8 @@ class McapSink:
         self.n_steps = 0
         """Steps written so far."""
         self._writer: foxglove.mcap.MCAPWriter | None = None
-        self._channels: list[tuple[str, RowCodec, object]] = []
+        self._channels: list[tuple[str, RowCodec, Callable[[bytes, int], None]]] = []
+        self._all_channels: list[foxglove.Channel] = []
 
     def open(self, header: RunHeader) -> None:
         """Create the file; write metadata, attachments, channels and the scene."""
@@ -170,9 +174,20 @@ class McapSink:
             context=self._context,
             writer_options=options,
         )
+        try:
+            self._write_preamble(header)
+        except BaseException:
+            self._writer.close()
+            self._writer = None
+            raise
+
+    def _write_preamble(self, header: RunHeader) -> None:
+        """Metadata, attachments, channels, the scene; flushed so a killed run keeps them."""
         w = self._writer
+        assert w is not None
         w.write_metadata(META_LAYOUT, layout_metadata(header))
-        w.write_metadata(META_RUN, header.metadata)  # (the SDK skips an empty record)
+        if header.metadata:  # (an empty record is not written; the reader then uses {})
+            w.write_metadata(META_RUN, header.metadata)
         now = time.time_ns()
         w.attach(
             log_time=0,
@@ -198,20 +213,24 @@ class McapSink:
             channel = foxglove.Channel(
                 topic, schema=schema, message_encoding="protobuf", context=self._context
             )
+            # BaseChannel.log(msg, log_time): the wrapper's keyword handling costs ~0.3 us/msg
             self._channels.append((topic, RowCodec(layout), channel.base.log))
+            self._all_channels.append(channel)
         self._tf_encoder = FrameTransformsEncoder(header.body_names)
-        self._tf_log = foxglove.Channel(
+        tf = foxglove.Channel(
             TF_TOPIC,
             schema=fm.FrameTransforms.get_schema(),
             message_encoding="protobuf",
             context=self._context,
-        ).base.log
+        )
+        self._tf_log = tf.base.log
         scene = foxglove.Channel(
             SCENE_TOPIC,
             schema=fm.SceneUpdate.get_schema(),
             message_encoding="protobuf",
             context=self._context,
         )
+        self._all_channels += [tf, scene]
         shapes = scene_geoms(load_model(header), header.body_names)
         scene.base.log(scene_update_from_geoms(shapes).encode(), 0)
         w.flush()
@@ -246,3 +265,6 @@ class McapSink:
         self._writer.write_metadata(META_CLOSE, {"status": status, "n_steps": str(self.n_steps)})
         self._writer.close()
         self._writer = None
+        for channel in self._all_channels:
+            channel.close()
+        self._all_channels.clear()

@@ -2,7 +2,9 @@
 
 The MCAP is decoded with `read_run` (which recovers a killed run's file) and fed, block by
 block, to the same `RerunSink` the live run uses, so the replayed recording has the live one's
-entities, geometry, blueprint and values.
+entities, geometry, blueprint and values; since the sink cuts chunks canonically, even the
+chunks match (``rerun rrd compare`` passes for a cleanly closed run without NaN, which Rerun's
+comparison holds unequal to itself).
 """
 
 from __future__ import annotations

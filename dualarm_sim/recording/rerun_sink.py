@@ -3,7 +3,7 @@
 - 3D: every drawable geom of the model (`geometry.scene_geoms`) logged once, static, under its
   body's entity; the body entities are moved by `Transform3D` series at the pose rate.
 - Plots: every per-step field as `Scalars` on its own entity (``monitor/V``,
-  ``control/sensor_force``), sent with one `send_columns` call per entity per block.
+  ``control/sensor_force``), sent with one `send_columns` call per entity per chunk.
 - Timeline ``sim_time``: a duration timeline of simulation time.
 - The blueprint of `rerun_blueprint.build_blueprint`.
 
@@ -11,15 +11,20 @@ Uses a private `rr.RecordingStream`, never the global one. Blocks are converted 
 worker thread through a bounded queue: in ``spawn`` mode a block is dropped (and counted in
 `dropped_blocks`) rather than making the physics wait on a slow viewer (Rerun >= 0.29 applies
 back-pressure in its gRPC sink); in ``save`` mode every block is kept (the caller waits only if
-the queue of pending blocks is full). Rerun stores
-transforms as float32: this recording is for display, the MCAP is the record.
+the queue of pending blocks is full). Rerun stores transforms as float32: this recording is
+for display, the MCAP is the record.
+
+Chunking is canonical: incoming blocks are re-cut into chunks of `chunk_steps` consecutive steps
+counted from the first step, and each pose sample is sent with the chunk whose last step is the
+first at or after it. The recording therefore depends only on the data, not on how the
+producer split it into blocks, so a replay from the MCAP gives the same chunks as the live run
+(``rerun rrd compare`` passes).
 """
 
 from __future__ import annotations
 
 import queue
 import subprocess
-import sys
 import threading
 import warnings
 from pathlib import Path
@@ -52,7 +57,7 @@ def disable_rerun_analytics() -> bool:
     """
     try:
         subprocess.run(
-            [sys.executable, "-m", "rerun_cli", "analytics", "disable"],
+            [str(rerun_cli_path()), "analytics", "disable"],
             check=True,
             capture_output=True,
             timeout=30,
@@ -60,6 +65,34 @@ def disable_rerun_analytics() -> bool:
     except (OSError, subprocess.SubprocessError):
         return False
     return True
+
+
+def _concat(blocks: list[Block], header: RunHeader) -> Block:
+    """One block holding `blocks` in order."""
+    if len(blocks) == 1:
+        return blocks[0]
+    n_bodies = len(header.body_names)
+    if not blocks:
+        return Block(
+            t_ns=np.empty(0, np.int64),
+            topics={t: np.empty((0, header.topic_width(t))) for t in header.topics},
+            tf_t_ns=np.empty(0, np.int64),
+            tf_pose=np.empty((0, n_bodies, 7)),
+        )
+    return Block(
+        t_ns=np.concatenate([b.t_ns for b in blocks]),
+        topics={t: np.concatenate([b.topics[t] for b in blocks]) for t in header.topics},
+        tf_t_ns=np.concatenate([b.tf_t_ns for b in blocks]),
+        tf_pose=np.concatenate([b.tf_pose for b in blocks]),
+    )
+
+
+def rerun_cli_path() -> Path:
+    """The ``rerun`` binary bundled with rerun-sdk (``rerun_cli/rerun``): the viewer and CLI of
+    exactly the installed SDK version, whether or not its venv is on PATH."""
+    import rerun_cli
+
+    return Path(rerun_cli.__file__).with_name("rerun")
 
 
 def _rgba8(rgba: np.ndarray) -> np.ndarray:
@@ -133,6 +166,7 @@ class RerunSink:
         application_id: Rerun application id (recordings of one id share a blueprint).
         recording_id: Rerun recording id; default a fresh random one.
         max_pending_blocks: bound of the worker queue [blocks].
+        chunk_steps: steps per `send_columns` call (each call costs ~0.1-0.25 ms).
         drop_when_behind: drop a block instead of waiting when the queue is full; default True
             for ``spawn`` (never make the physics wait on a viewer), False for ``save``.
     """
@@ -145,12 +179,16 @@ class RerunSink:
         application_id: str = "dualarm_sim",
         recording_id: str | None = None,
         max_pending_blocks: int = 4,
+        chunk_steps: int = 1000,
         drop_when_behind: bool | None = None,
     ) -> None:
         if mode not in ("save", "spawn"):
             raise ValueError(f"mode must be 'save' or 'spawn', got {mode!r}")
         if mode == "save" and path is None:
             raise ValueError("mode='save' needs a path")
+        if chunk_steps < 1:
+            raise ValueError(f"chunk_steps must be >= 1, got {chunk_steps}")
+        self.chunk_steps = chunk_steps
         self.mode = mode
         self.path = Path(path) if path is not None else None
         self.application_id = application_id
@@ -180,7 +218,9 @@ class RerunSink:
             rec.save(self.path, default_blueprint=blueprint)
         else:
             disable_rerun_analytics()
-            rec.spawn(default_blueprint=blueprint)
+            rr.spawn(
+                recording=rec, default_blueprint=blueprint, executable_path=str(rerun_cli_path())
+            )
         self._rec = rec
         self._log_static(header)
         self._fields = [
@@ -189,6 +229,7 @@ class RerunSink:
             for name, sl in header.field_slices(topic).items()
         ]
         self._bodies = [body_entity(b) for b in header.body_names]
+        self._pending: list[Block] = []  # worker-owned: blocks not yet sent in full
         self._worker = threading.Thread(target=self._run, name="RerunSink", daemon=True)
         self._worker.start()
 
@@ -232,14 +273,59 @@ class RerunSink:
     def _run(self) -> None:
         while True:
             item = self._queue.get()
-            if item is _STOP:
-                return
             if self._error is not None:
+                if item is _STOP:
+                    return
                 continue  # keep draining so that producers never block
             try:
-                self._send(item)  # type: ignore[arg-type]
+                if item is _STOP:
+                    self._send_pending(final=True)
+                    return
+                self._pending.append(item)  # type: ignore[arg-type]
+                self._send_pending(final=False)
             except BaseException as exc:  # re-raised on the caller's thread
                 self._error = exc
+                if item is _STOP:
+                    return
+
+    def _send_pending(self, *, final: bool) -> None:
+        """Send every full chunk of pending steps (and, if `final`, the rest)."""
+        n_pending = sum(b.n_steps for b in self._pending)
+        if n_pending < self.chunk_steps and not final:
+            return
+        merged = _concat(self._pending, self.header)
+        self._pending = []
+        start, n = 0, merged.n_steps
+        while n - start >= self.chunk_steps or (final and start < n):
+            stop = min(start + self.chunk_steps, n)
+            last_chunk = final and stop == n
+            t_last = merged.t_ns[stop - 1]
+            lo = -(2**63) if start == 0 else merged.t_ns[start - 1]
+            sel = merged.tf_t_ns > lo
+            if not last_chunk:
+                sel &= merged.tf_t_ns <= t_last
+            self._send(
+                Block(
+                    t_ns=merged.t_ns[start:stop],
+                    topics={t: a[start:stop] for t, a in merged.topics.items()},
+                    tf_t_ns=merged.tf_t_ns[sel],
+                    tf_pose=merged.tf_pose[sel],
+                )
+            )
+            start = stop
+        if final and n == 0 and len(merged.tf_t_ns):
+            self._send(merged)  # poses without steps
+        elif not final:
+            lo = merged.t_ns[start - 1] if start else -(2**63)
+            keep = merged.tf_t_ns > lo
+            self._pending = [
+                Block(
+                    t_ns=merged.t_ns[start:],
+                    topics={t: a[start:] for t, a in merged.topics.items()},
+                    tf_t_ns=merged.tf_t_ns[keep],
+                    tf_pose=merged.tf_pose[keep],
+                )
+            ]
 
     def _log_static(self, header: RunHeader) -> None:
         rec = self._rec

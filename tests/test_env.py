@@ -1,0 +1,185 @@
+"""Tests of dualarm_sim.env: the dm_env contract (dm_env's own EnvironmentTestMixin), specs,
+determinism, exact agreement of a hand-written PF policy with the built-in PF controller,
+episode ends (duration, divergence) and refusals of bad actions and settings."""
+
+from __future__ import annotations
+
+import unittest
+
+import dm_env
+import numpy as np
+import pytest
+from dm_env import test_utils
+
+from dualarm_sim.env import OBSERVATION_FIELDS, DualArmEnv
+from dualarm_sim.runner import run
+from dualarm_sim.scenario import ScenarioError, load_scenario
+
+
+def pf_policy(env: DualArmEnv, obs: dict) -> np.ndarray:
+    """The paper's PF follower law (4.47) as a policy: W_2 = Kf (F_d - F_c), F_c = -F_s."""
+    return env.setup.controller.gains.kf * (obs["desired_wrench"] - (-obs["sensed_wrench"]))
+
+
+def rollout(env: DualArmEnv, actions: np.ndarray) -> list[dm_env.TimeStep]:
+    steps = [env.reset()]
+    for a in actions:
+        steps.append(env.step(a))
+    return steps
+
+
+class TestDmEnvContract(test_utils.EnvironmentTestMixin, unittest.TestCase):
+    """dm_env's own interface checks; the sequence runs through two LAST -> FIRST cycles."""
+
+    def make_object_under_test(self) -> DualArmEnv:
+        return DualArmEnv("pf_hold", control_steps=5, overrides=["run.duration=0.05"])
+
+    def make_action_sequence(self):
+        for _ in range(25):  # 10 steps per episode
+            yield np.zeros(6)
+
+
+def test_observations_match_their_specs() -> None:
+    env = DualArmEnv("pf_hold", control_steps=3, overrides=["run.duration=0.03"])
+    spec = env.observation_spec()
+    assert [(k, s.shape) for k, s in spec.items()] == [(k, (n,)) for k, n in OBSERVATION_FIELDS]
+    steps = rollout(env, np.zeros((12, 6)))  # 10 steps to the end, then FIRST, MID
+    assert steps[10].last() and steps[11].first()
+    for ts in steps:
+        assert list(ts.observation) == list(spec)
+        for name, value in ts.observation.items():
+            spec[name].validate(value)  # shape and dtype float64
+            assert np.all(np.isfinite(value)), name
+        if not ts.first():
+            env.reward_spec().validate(ts.reward)
+            env.discount_spec().validate(ts.discount)
+    a = env.action_spec()
+    assert a.shape == (6,) and a.dtype == np.float64
+    np.testing.assert_array_equal(a.maximum, [200.0] * 3 + [20.0] * 3)
+    np.testing.assert_array_equal(a.minimum, -a.maximum)
+    # Contents: at home the spring is unstretched; F_d = 10 N pushing toward the leader.
+    first = env.reset().observation
+    np.testing.assert_allclose(first["sensed_wrench"], 0.0, atol=1e-9)
+    np.testing.assert_allclose(first["desired_wrench"][:3], -10.0 * env.setup.home.u, atol=1e-12)
+    np.testing.assert_allclose(first["follower_position"], env.setup.home.p_2, atol=1e-12)
+    np.testing.assert_allclose(first["follower_rotation"], env.setup.home.R_2.ravel(), atol=1e-12)
+    np.testing.assert_allclose(first["leader_pose_error"], 0.0, atol=1e-9)
+    assert env.step(np.zeros(6)).observation["time"][0] == pytest.approx(3e-3, abs=1e-15)
+
+
+def test_rollouts_with_equal_actions_are_bit_identical() -> None:
+    actions = np.random.default_rng(0).uniform(-5.0, 5.0, size=(40, 6))
+    overrides = ["run.duration=0.2", "controller.force_steps=[{t = 0.1, force = 20.0}]"]
+    kw = {"control_steps": 2, "overrides": overrides}
+    env_a, env_b = DualArmEnv("pf_force_step", **kw), DualArmEnv("pf_force_step", **kw)
+    runs = [rollout(env_a, actions), rollout(env_b, actions), rollout(env_a, actions)]  # + reset
+    for steps in runs[1:]:
+        for ref, ts in zip(runs[0], steps, strict=True):
+            assert (ts.step_type, ts.reward, ts.discount) == (
+                ref.step_type,
+                ref.reward,
+                ref.discount,
+            )
+            for name in ref.observation:
+                np.testing.assert_array_equal(ts.observation[name], ref.observation[name])
+
+
+def test_pf_policy_reproduces_builtin_pf_sampled_run_exactly(tmp_path) -> None:
+    """Tolerance: none, equality. The env runs the same operations in the same order as
+    SampledStepper(period 1, delay 0): same mj_step1/mj_step2 (or fwdPosition, fwdVelocity,
+    mj_step under RK4), the same leader law, W_2 = kf (F_d - (-F_s)), which is kf (F_d + F_s)
+    bit for bit since IEEE negation is exact, and the same einsum tau = J^T W. The extra
+    mj_fwdPosition of the env's observation only recomputes derived quantities. If this ever
+    fails by rounding, the env's W -> tau mapping has drifted from Controller.evaluate."""
+    for integrator in ("RK4", "implicitfast"):
+        scenario = load_scenario("pf_force_step", [f'model.integrator="{integrator}"'])
+        rate = 1.0 / scenario.model.timestep
+        builtin = load_scenario(
+            "pf_force_step",
+            [
+                f'model.integrator="{integrator}"',
+                "run.duration=2.0",  # spans the force step 10 N -> 20 N at t = 1.5 s
+                'controller.strategy="pf"',
+                'controller.mode="sampled"',
+                f"controller.rate_hz={rate}",
+            ],
+        )
+        result = run(builtin, out_dir=tmp_path / integrator)
+        assert result.summary["status"] == "completed"
+
+        env = DualArmEnv(scenario, overrides=["run.duration=2.0"])
+        ts = env.reset()
+        while not ts.last():
+            ts = env.step(pf_policy(env, ts.observation))
+        assert ts.discount == 1.0
+        np.testing.assert_array_equal(
+            ts.observation["sensed_wrench"][:3], result.summary["final_sensor_force_N"]
+        )
+        np.testing.assert_array_equal(env.data.qpos, result.setup.data.qpos)
+        np.testing.assert_array_equal(env.data.qvel, result.setup.data.qvel)
+
+
+def test_episode_ends_with_last_at_the_duration() -> None:
+    env = DualArmEnv("pf_hold", control_steps=5, overrides=["run.duration=0.023"])
+    steps = rollout(env, np.zeros((5, 6)))  # 23 physics steps: 5 + 5 + 5 + 5 + 3
+    assert [ts.step_type for ts in steps] == [dm_env.StepType.FIRST] + [dm_env.StepType.MID] * 4 + [
+        dm_env.StepType.LAST
+    ]
+    assert steps[-1].discount == 1.0 and env.divergence_reason is None
+    assert steps[-1].observation["time"][0] == pytest.approx(0.023, abs=1e-12)
+    assert env.step(np.zeros(6)).first()  # auto-reset, action ignored
+
+
+def test_divergence_ends_with_discount_zero() -> None:
+    env = DualArmEnv("pf_hold")
+    env.reset()
+    env.data.qvel[env.setup.scene.follower.dof_adr[0]] = 60.0  # [rad/s], > QVEL_RUNAWAY
+    ts = env.step(np.zeros(6))
+    assert ts.last() and ts.discount == 0.0
+    assert "runaway" in env.divergence_reason
+    assert env.step(np.zeros(6)).first() and env.divergence_reason is None
+
+
+def test_default_reward_and_subclass_override() -> None:
+    env = DualArmEnv("pf_hold")
+    env.reset()
+    # At rest at home: F_s = 0, v_2 ~ 0, so r = -(10 N)^2.
+    assert env.step(np.zeros(6)).reward == pytest.approx(-100.0, rel=1e-3)
+
+    class Zero(DualArmEnv):
+        def reward(self, observation, action) -> float:
+            return 0.0
+
+    zero = Zero("pf_hold")
+    zero.reset()
+    assert zero.step(np.zeros(6)).reward == 0.0
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        (np.zeros(5), "shape"),
+        (np.zeros((1, 6)), "shape"),
+        ([0.0] * 5 + [float("nan")], "finite"),
+        ([float("inf")] + [0.0] * 5, "finite"),
+        ([250.0] + [0.0] * 5, "out of bounds"),
+        ([0.0] * 5 + [-25.0], "out of bounds"),
+        ("push", "numbers"),
+    ],
+)
+def test_bad_action_raises(action, message) -> None:
+    env = DualArmEnv("pf_hold")
+    env.reset()
+    with pytest.raises(ValueError, match=message):
+        env.step(action)
+
+
+def test_refusals_and_overrides() -> None:
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="control_steps"):
+            DualArmEnv("pf_hold", control_steps=bad)
+    with pytest.raises(ScenarioError, match="every physics step"):
+        DualArmEnv("sampled_delay")  # 500 Hz with a 2 ms delay: not what the env runs
+    env = DualArmEnv(load_scenario("pf_hold"), overrides=["run.duration=0.01", "model.ks=2e4"])
+    assert (env.scenario.run.duration, env.scenario.model.ks) == (0.01, 2e4)
+    assert env.setup.n_steps == 10
