@@ -228,8 +228,9 @@ def run(
 def _body_poses(data: mujoco.MjData) -> np.ndarray:
     """World poses of every body but the world, (nbody - 1, 7): position [m], quat wxyz.
 
-    After mj_step, xpos/xquat describe the pre-step state, so this is called after the
-    monitor's scratch evaluation... of the same state: see `observe`.
+    Called with the monitor's scratch MjData, whose kinematics are those of the state just
+    observed (after mj_step, the main data's kinematics are left from inside the step: the
+    pre-step state for Euler/implicitfast, RK4's last stage for RK4).
     """
     return np.concatenate([data.xpos[1:], data.xquat[1:]], axis=1)
 

@@ -22,6 +22,7 @@ is a scenario parameter.
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
 import mujoco
@@ -123,8 +124,9 @@ class SceneParams:
 
     @property
     def spring_k_centre(self) -> float:
-        """Stiffness k_c [N/m] of the centre tendon: ks = k_c + 6 k_o."""
-        return self.ks - 6.0 * self.spring_k_offset
+        """Stiffness k_c [N/m] of the centre tendon: ks = k_c + 6 k_o (0 when r is at its
+        minimum; round-off must not make it negative)."""
+        return max(self.ks - 6.0 * self.spring_k_offset, 0.0)
 
 
 @dataclass(frozen=True)
@@ -147,7 +149,7 @@ class Scene:
 
     params: SceneParams
     model: mujoco.MjModel
-    xml: str  # the MJCF the model was compiled from (reproduces it exactly)
+    xml: str  # the MJCF the model was compiled from: compiling it again gives the same model
     leader: ArmHandles
     follower: ArmHandles
     load_body: int
@@ -320,19 +322,69 @@ def _home_pose(model: mujoco.MjModel, params: SceneParams) -> np.ndarray:
     return data.qpos.copy()
 
 
+def _fmt(values: object) -> str:
+    """Shortest round-trip text of floats (repr), so the XML carries every bit."""
+    return " ".join(repr(float(v)) for v in np.atleast_1d(np.asarray(values, dtype=float)))
+
+
+def _exact_xml(spec: mujoco.MjSpec, params: SceneParams) -> ET.Element:
+    """The spec as MJCF, with every value this module computes written at full precision.
+
+    MuJoCo's XML writer keeps 6 significant digits: enough for the published arm parameters
+    (none has more), not for computed ones (spring stiffnesses and site offsets, the load's
+    inertia, gravity-compensation ratio, frame offsets, the home keyframe). Writing those with
+    repr() makes the saved model.xml compile to exactly the model that runs.
+    """
+    root = ET.fromstring(spec.to_xml())
+    option = root.find("option")
+    assert option is not None
+    option.set("timestep", _fmt(params.timestep))
+    option.set("gravity", _fmt([0.0, 0.0, -params.gravity]))
+    for tendon in root.iter("spatial"):
+        tendon.set("stiffness", _fmt(spec.tendon(tendon.get("name")).stiffness))
+    for site in root.iter("site"):
+        name = site.get("name", "")
+        if "spring_" in name and not name.endswith("spring_o"):
+            site.set("pos", _fmt(spec.site(name).pos))
+    worldbody = root.find("worldbody")
+    assert worldbody is not None
+    for body in root.iter("body"):
+        if body.get("name") == "load":
+            load = spec.body("load")
+            body.set("gravcomp", _fmt(load.gravcomp))
+            inertial = body.find("inertial")
+            assert inertial is not None
+            inertial.set("pos", _fmt(load.ipos))
+            inertial.set("mass", _fmt(load.mass))
+            inertial.set("diaginertia", _fmt(load.inertia))
+            for geom in body.iter("geom"):
+                geom.set("size", _fmt([params.load_radius, params.load_length / 2.0]))
+                geom.set("pos", _fmt([0.0, 0.0, params.load_length / 2.0]))
+            grasp_frame = body.find("frame")
+            assert grasp_frame is not None
+            grasp_frame.set("pos", _fmt([0.0, 0.0, params.load_length]))
+    for frame in worldbody.findall("frame"):
+        if frame.find(".//body[@name='follower/shoulder_link']") is not None:
+            frame.set("pos", _fmt([params.base_distance, 0.0, 0.0]))
+    return root
+
+
 def build_scene(params: SceneParams | None = None) -> Scene:
     """Compile the dual-arm scene for ``params`` and solve its ``home`` keyframe.
 
-    Returns the compiled model with named handles. Raises SceneError when a home pose cannot
-    be reached.
+    The model is compiled from the MJCF text that `Scene.xml` holds (and the runner saves as
+    model.xml), so that file reproduces the run's model exactly. Raises SceneError when a home
+    pose cannot be reached.
     """
     params = SceneParams() if params is None else params
-    spec = _compose(params)
-    model = spec.compile()
+    root = _exact_xml(_compose(params), params)
+    model = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
     q_home = _home_pose(model, params)
-    spec.add_key(name="home", qpos=q_home.tolist())
-    model = spec.compile()
-    xml = spec.to_xml()
+    keyframe = ET.SubElement(root, "keyframe")
+    ET.SubElement(keyframe, "key", name="home", qpos=_fmt(q_home))
+    ET.indent(root)
+    xml = ET.tostring(root, encoding="unicode")
+    model = mujoco.MjModel.from_xml_string(xml)
     leader, follower = _arm_handles(model, "leader"), _arm_handles(model, "follower")
     force_id, torque_id = model.sensor("sensor_force").id, model.sensor("sensor_torque").id
     return Scene(
