@@ -14,7 +14,11 @@ import numpy as np
 
 from dualarm_sim.controllers import UnknownControllerError, controller_class
 from dualarm_sim.controllers.base import Controller, Gains
-from dualarm_sim.controllers.execution import ContinuousStepper, SampledStepper
+from dualarm_sim.controllers.execution import (
+    ContinuousStepper,
+    SampledStepper,
+    control_callback,
+)
 from dualarm_sim.controllers.references import References, Setpoint
 from dualarm_sim.kinematics import site_jacobian, solve_site_pose
 from dualarm_sim.opspace import SIGMA_MIN_SINGULAR
@@ -182,7 +186,10 @@ def initial_data(scenario: Scenario, scene: Scene) -> mujoco.MjData:
 def setup_run(scenario: Scenario) -> RunSetup:
     """Build everything a run needs; raises ScenarioError for anything the run could not do."""
     try:
-        scene = build_scene(scene_params(scenario))
+        # MuJoCo's control callback is process-global and compiling a model with a Python
+        # callback installed fails ("Python exception raised"): build with none installed.
+        with control_callback(None):
+            scene = build_scene(scene_params(scenario))
     except SceneError as err:
         raise ScenarioError(err.field, str(err)) from None
     home = home_frames(scene)

@@ -35,10 +35,13 @@ def cmd_info(args: argparse.Namespace) -> int:
 
     from dualarm_sim.build import scene_params
     from dualarm_sim.kinematics import site_jacobian
-    from dualarm_sim.scene import build_scene
+    from dualarm_sim.scene import SceneError, build_scene
 
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO, args.set)
-    scene = build_scene(scene_params(scenario))
+    try:
+        scene = build_scene(scene_params(scenario))
+    except SceneError as err:
+        raise ScenarioError(err.field, str(err)) from None
     m, p = scene.model, scene.params
     data = scene.make_data()
     out = _console()
