@@ -21,7 +21,7 @@ import json
 import math
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, ClassVar, NoReturn
 
@@ -113,6 +113,10 @@ _BOOL = _Is("true or false", lambda v: isinstance(v, bool))
 _SEED = _Is("an integer >= 0", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0)
 _ONE_LINE = _Is("a one-line string", lambda v: isinstance(v, str) and v == "".join(v.splitlines()))
 _TABLE = _Is("a table", lambda v: isinstance(v, dict))
+_NAME = _Is(
+    "an identifier (letters, digits, _ and -) or empty",
+    lambda v: isinstance(v, str) and (v == "" or v.replace("_", "").replace("-", "").isalnum()),
+)
 _IDENTIFIER = _Is(
     "a non-empty identifier string (a registered controller name)",
     lambda v: isinstance(v, str) and v.isidentifier(),
@@ -268,10 +272,12 @@ class ForceStep(_Record):
 
 @dataclass(frozen=True)
 class RunConfig(_Record):
-    """[run]. description: one line shown by `dualarm list`; duration [s] > 0; seed: int >= 0,
-    the run's only source of randomness."""
+    """[run]. name: the scenario's name ("" = the file stem; a resolved scenario.toml carries
+    it, so a run directory's copy runs under the same name); description: one line shown by
+    `dualarm list`; duration [s] > 0; seed: int >= 0, the run's only source of randomness."""
 
     _path: ClassVar[str] = "run"
+    name: str = _f("", _NAME)
     description: str = _f("", _ONE_LINE)
     duration: float = _f(3.0, _Num("s", 0.0, open_lo=True))
     seed: int = _f(0, _SEED)
@@ -405,7 +411,8 @@ def _is_multiple(x: float, dt: float) -> bool:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One run, fully described. `name` is the file stem; the rest mirrors the TOML tables.
+    """One run, fully described. `name` is run.name or the file stem (run.name mirrors it);
+    the rest mirrors the TOML tables.
     Construction runs the cross-field checks (sampled-mode timing, step times < duration)."""
 
     name: str
@@ -423,6 +430,8 @@ class Scenario:
         for key, cls in _TABLES.items():
             if not isinstance(getattr(self, key), cls):
                 _fail(key, f"a {cls.__name__}", getattr(self, key))
+        if self.run.name != self.name:  # `name` is authoritative; run.name mirrors it
+            object.__setattr__(self, "run", replace(self.run, name=self.name))
         c, dt, T = self.controller, self.model.timestep, self.run.duration
         if c.mode == "sampled":
             if c.rate_hz * dt > 1.0 + _REL_TOL:
@@ -456,6 +465,8 @@ def scenario_from_dict(name: str, raw: Mapping[str, Any]) -> Scenario:
                 str(key), f"unknown table [{key}] (allowed tables: {', '.join(_TABLES)})"
             )
     tables = {key: _build(cls, raw.get(key, {}), key) for key, cls in _TABLES.items()}
+    name = tables["run"].name or name
+    tables["run"] = replace(tables["run"], name=name)  # Scenario.name == run.name, always
     return Scenario(name=name, **tables)
 
 

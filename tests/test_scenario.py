@@ -334,3 +334,12 @@ def test_unknown_scenario_name_lists_available() -> None:
     assert all(name in str(info.value) for name in SHIPPED)
     with pytest.raises(ScenarioError, match="not found"):
         load_scenario("no/such/file.toml")
+
+
+def test_resolved_scenario_keeps_its_name_under_another_file_name(tmp_path: Path) -> None:
+    """A run directory's scenario.toml carries run.name, so it runs under the original name."""
+    s = load_scenario("pp_squeeze", ["controller.kp=1500"])
+    copy = tmp_path / "scenario.toml"
+    copy.write_text(scenario_to_toml(s))
+    again = load_scenario(copy)
+    assert again == s and again.name == "pp_squeeze" == again.run.name
