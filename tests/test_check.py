@@ -1,0 +1,186 @@
+"""`dualarm check`: golden-record regression check of the scenarios' summaries.
+
+The "done means" of the check, end to end through the CLI entry point: a gain changed in one
+scenario file makes the check fail with a table naming that scenario and metric, ``--update``
+rewrites the record (printing its diff) and the check passes again; a version mismatch is
+reported as a warning; and the shipped scenarios match tests/golden/ (this is how the README's
+``pytest`` runs ``dualarm check`` in CI).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from dualarm_sim import check
+from dualarm_sim.check import CHECK_OVERRIDES, IGNORED, TOLERANCES, Tolerance
+from dualarm_sim.cli import main
+from dualarm_sim.paths import GOLDEN_DIR, SCENARIOS_DIR
+from dualarm_sim.runner import run
+from dualarm_sim.scenario import load_scenario
+
+SHORT = ("--set", "run.duration=0.3")  # 300 steps: enough for a gain change to show
+
+
+def table_rows(text: str) -> list[list[str]]:
+    """The cells of each row of a rich table printed in ``text``."""
+    return [
+        [cell.strip() for cell in line.strip().strip("│").split("│")]
+        for line in text.splitlines()
+        if line.startswith("│")
+    ]
+
+
+@pytest.fixture()
+def squeeze_copy(tmp_path: Path) -> Path:
+    """A private copy of the shipped pp_squeeze scenario file."""
+    path = tmp_path / "scenarios" / "pp_squeeze.toml"
+    path.parent.mkdir()
+    shutil.copy(SCENARIOS_DIR / "pp_squeeze.toml", path)
+    return path
+
+
+# ------------------------------------------------------------------- the done-means cycle
+def test_gain_change_fails_then_update_passes(
+    squeeze_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Golden made -> check passes -> kp changed in the file -> check fails naming
+    pp_squeeze and the metrics that moved -> --update prints the diff -> check passes."""
+    golden = tmp_path / "golden"
+    args = [str(squeeze_copy), "--golden", str(golden)]
+    assert main(["check", *args, "--update", *SHORT]) == 0
+    out = capsys.readouterr().out
+    record = golden / "pp_squeeze.toml"
+    assert "created" in out and record.is_file()
+    raw = tomllib.loads(record.read_text())
+    assert raw["overrides"] == [*CHECK_OVERRIDES["pp_squeeze"], "run.duration=0.3"]
+    assert raw["metrics"]["steps"] == 300
+
+    assert main(["check", *args]) == 0
+    assert "passed" in capsys.readouterr().out
+
+    text = squeeze_copy.read_text()
+    assert 'strategy = "pp"\n' in text
+    squeeze_copy.write_text(text.replace('strategy = "pp"\n', 'strategy = "pp"\nkp = 1500.0\n'))
+    assert main(["check", *args]) == 1
+    out = capsys.readouterr().out
+    failed = {row[1] for row in table_rows(out) if row[0] == "pp_squeeze" and "FAIL" in row[-1]}
+    # The squeeze force ks kp delta/(kp + 2 ks) and V0 = 1/2 kp-weighted mismatch both move.
+    assert {"final_internal_force_N", "V0"} <= failed, out
+    assert "FAILED" in out and "pp_squeeze" in out.splitlines()[-1] + out.splitlines()[-2]
+
+    assert main(["check", *args, "--update", *SHORT]) == 0
+    out = capsys.readouterr().out
+    assert "updated" in out
+    assert re.search(r"^-final_internal_force_N = ", out, re.M), out
+    assert re.search(r"^\+final_internal_force_N = ", out, re.M), out
+
+    assert main(["check", *args]) == 0
+    assert "passed" in capsys.readouterr().out
+
+
+def test_version_mismatch_is_reported(
+    squeeze_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A golden record made with another MuJoCo version: a warning line, not a failure."""
+    golden = tmp_path / "golden"
+    args = [str(squeeze_copy), "--golden", str(golden)]
+    assert main(["check", *args, "--update", "--set", "run.duration=0.05"]) == 0
+    record = golden / "pp_squeeze.toml"
+    text = record.read_text()
+    text, n = re.subn(r'^mujoco_version = ".*"$', 'mujoco_version = "3.0.0"', text, flags=re.M)
+    assert n == 1
+    record.write_text(text)
+    capsys.readouterr()
+    assert main(["check", *args]) == 0
+    out = capsys.readouterr().out
+    warnings = [line for line in out.splitlines() if line.startswith("warning:")]
+    assert any("mujoco 3.0.0" in w and "pp_squeeze" in w for w in warnings), out
+
+
+def test_check_overrides_recorded_and_applied(
+    squeeze_copy: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """CHECK_OVERRIDES shortens the run when making the record, is written into it, and the
+    check runs what the record says (a changed CHECK_OVERRIDES is a warning, not a new run)."""
+    monkeypatch.setitem(CHECK_OVERRIDES, "pp_squeeze", ("run.duration=0.1",))
+    golden = tmp_path / "golden"
+    args = [str(squeeze_copy), "--golden", str(golden)]
+    assert main(["check", *args, "--update"]) == 0
+    raw = tomllib.loads((golden / "pp_squeeze.toml").read_text())
+    assert raw["overrides"] == ["run.duration=0.1"] and raw["metrics"]["steps"] == 100
+    monkeypatch.setitem(CHECK_OVERRIDES, "pp_squeeze", ("run.duration=0.2",))
+    result = check.check_scenario("pp_squeeze", squeeze_copy, golden, [])
+    assert result.ok and result.steps == 100
+    assert any("CHECK_OVERRIDES says" in w for w in result.warnings)
+
+
+def test_missing_golden_record_fails(
+    squeeze_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["check", str(squeeze_copy), "--golden", str(tmp_path / "none"), *SHORT]) == 1
+    assert "no golden record" in capsys.readouterr().out
+
+
+def test_unknown_scenario_is_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", "no_such_scenario"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------- tolerance table
+def test_tolerance_kinds() -> None:
+    exact, close = Tolerance("exact"), Tolerance("close", rel=1e-6, abs=1e-9)
+    log, steps = Tolerance("log", factor=2.0, abs=1e-9), Tolerance("steps", steps=3)
+    assert exact.passes("certified", "certified", None)
+    assert not exact.passes("certified", "violated", None)
+    assert not exact.passes(0, 0.0, None)  # an int metric turned float is a change
+    assert close.passes(1.0, 1.0 + 9e-7, None) and not close.passes(1.0, 1.0 + 2e-6, None)
+    assert close.passes(0.0, 5e-10, None) and not close.passes(0.0, 5e-9, None)
+    assert log.passes(1e-7, 1.9e-7, None) and not log.passes(1e-7, 2.1e-7, None)
+    assert log.passes(1e-12, 5e-10, None)  # both below the floor
+    assert steps.passes(1.0, 1.003, 0.001) and not steps.passes(1.0, 1.0045, 0.001)
+    for tol in (exact, close, log, steps):
+        assert tol.passes(None, None, 0.001) and not tol.passes(None, 1.0, 0.001)
+    assert close.passes(math.nan, math.nan, None) and not close.passes(math.nan, 1.0, None)
+
+
+def test_tolerance_table_covers_every_summary_key(tmp_path: Path) -> None:
+    """Every summary key is compared (a TOLERANCES row per flat metric) or deliberately
+    ignored with a reason, and every row is used; run on a case with a setpoint jump."""
+    scenario = load_scenario(
+        "pp_step",
+        ["run.duration=0.05", "targets.steps=[{t = 0.02, offset = [0.0, 0.0, 0.01]}]"],
+    )
+    summary = run(scenario, out_dir=tmp_path).summary
+    flat = check.flatten_summary(summary)
+    uncovered = [m for m in flat if check.tolerance_key(m) is None]
+    assert not uncovered, f"add TOLERANCES rows (check.py) for {uncovered}"
+    assert set(summary) <= set(IGNORED) | {m.split(".")[0] for m in flat}
+    used = {check.tolerance_key(m) for m in flat}
+    assert used == set(TOLERANCES), f"unused rows: {set(TOLERANCES) - used}"
+    assert "wall_time_s" in IGNORED and "wall_time_s" not in flat
+
+
+# ------------------------------------------------------------------- CI: shipped scenarios
+def test_golden_records_match_shipped_scenarios() -> None:
+    """One golden record per shipped scenario, made with the overrides CHECK_OVERRIDES says."""
+    shipped = {p.stem for p in SCENARIOS_DIR.glob("*.toml")}
+    records = {p.stem for p in GOLDEN_DIR.glob("*.toml")}
+    assert records == shipped, "run `dualarm check --update` (tests/golden/)"
+    assert set(CHECK_OVERRIDES) == shipped
+    for name in shipped:
+        raw = tomllib.loads((GOLDEN_DIR / f"{name}.toml").read_text())
+        assert tuple(raw["overrides"]) == CHECK_OVERRIDES[name], name
+
+
+def test_dualarm_check_passes_on_shipped_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
+    """`dualarm check` over every shipped scenario against tests/golden/ exits 0."""
+    status = main(["check"])
+    out = capsys.readouterr().out
+    assert status == 0, out
+    assert f"{len(list(SCENARIOS_DIR.glob('*.toml')))} scenarios" in out
