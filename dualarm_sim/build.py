@@ -20,6 +20,7 @@ from dualarm_sim.controllers.execution import (
     control_callback,
 )
 from dualarm_sim.controllers.references import References, Setpoint
+from dualarm_sim.controllers.sensing import SensorParams, SensorPipeline
 from dualarm_sim.kinematics import site_jacobian, solve_site_pose
 from dualarm_sim.opspace import SIGMA_MIN_SINGULAR
 from dualarm_sim.scenario import Scenario, ScenarioError
@@ -68,6 +69,23 @@ def scene_params(scenario: Scenario) -> SceneParams:
         joint_damping=m.joint_damping,
         gravity=m.gravity,
         load_mass_estimate=scenario.controller.load_mass_estimate,
+        torque_limit_scale=m.torque_limit_scale,
+    )
+
+
+def sensor_params(scenario: Scenario) -> SensorParams | None:
+    """The sensor chain a sampled scenario asks for (controllers/sensing.py); None in
+    continuous mode. `SensorParams.active` is False when it is the identity."""
+    c = scenario.controller
+    if c.mode != "sampled":
+        return None
+    return SensorParams(
+        period_s=1.0 / c.rate_hz,
+        noise_N=c.sensor_noise_N,
+        noise_Nm=c.sensor_noise_Nm,
+        filter_hz=c.sensor_filter_hz,
+        delay_samples=round(c.sensor_delay_ms * 1e-3 * c.rate_hz),
+        seed=scenario.run.seed,
     )
 
 
@@ -212,7 +230,10 @@ def setup_run(scenario: Scenario) -> RunSetup:
     else:
         period = round(1.0 / (c.rate_hz * dt))
         delay = round(c.delay_ms * 1e-3 / dt)
-        stepper = SampledStepper(controller, period_steps=period, delay_steps=delay)
+        sp = sensor_params(scenario)
+        # An identity chain is left out, so default scenarios run exactly as without one.
+        sensor = SensorPipeline(sp) if sp is not None and sp.active else None
+        stepper = SampledStepper(controller, period_steps=period, delay_steps=delay, sensor=sensor)
     data = initial_data(scenario, scene)
     n_steps = round(scenario.run.duration / dt)
     return RunSetup(scenario, scene, home, controller, stepper, data, n_steps)

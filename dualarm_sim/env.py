@@ -131,6 +131,12 @@ class DualArmEnv(dm_env.Environment):
         self.control_steps = int(control_steps)
         self.setup: RunSetup = setup_run(scenario)
         stepper = self.setup.stepper
+        if getattr(stepper, "sensor", None) is not None:
+            raise ScenarioError(
+                "controller.sensor_noise_N",
+                "DualArmEnv observes the true sensor wrench; model sensor noise, filtering and "
+                "delay inside your policy (set the controller.sensor_* fields to 0)",
+            )
         if stepper.mode == "sampled" and (stepper.period_steps != 1 or stepper.delay_steps):
             dt = scenario.model.timestep
             raise ScenarioError(

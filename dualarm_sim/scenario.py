@@ -293,6 +293,8 @@ class ModelConfig(_Record):
     integrator: MuJoCo integrator, "Euler" | "implicitfast" | "RK4"; timestep [s] in (0, 0.01].
     armature [kg m^2] >= 0: reflected rotor inertia per joint; joint_damping [N m s/rad] >= 0.
     gravity [m/s^2] >= 0: magnitude along -z (0 turns gravity off).
+    torque_limit_scale [-] in (0, 1]: multiplies every joint's published torque limit
+    (actuatorfrcrange, which clamps law + gravity compensation), to provoke saturation.
     """
 
     _path: ClassVar[str] = "model"
@@ -307,6 +309,7 @@ class ModelConfig(_Record):
     armature: float = _f(0.1, _Num("kg m^2", 0.0))
     joint_damping: float = _f(0.0, _Num("N m s/rad", 0.0))
     gravity: float = _f(9.81, _Num("m/s^2", 0.0))
+    torque_limit_scale: float = _f(1.0, _Num("-", 0.0, 1.0, open_lo=True))
 
 
 @dataclass(frozen=True)
@@ -317,6 +320,12 @@ class ControllerConfig(_Record):
     registry, not here). mode: "continuous" (evaluated inside every integrator stage) |
     "sampled" (zero-order hold at rate_hz [Hz] > 0, output delayed by delay_ms [ms] >= 0; the
     period and the delay must be integer multiples of model.timestep).
+    Sensor chain of a sampled controller (controllers/sensing.py; each needs mode = "sampled"),
+    applied to the sensed wrench F_s the law uses, once per control sample, in this order:
+    sensor_noise_N [N] >= 0 and sensor_noise_Nm [N m] >= 0: std of zero-mean Gaussian noise on
+    each force / torque component, seeded from run.seed; sensor_filter_hz [Hz] >= 0 and below
+    rate_hz/2: first-order low-pass, alpha = 1 - exp(-2 pi fc / rate_hz), 0 = off;
+    sensor_delay_ms [ms] >= 0: sensor delay, an integer multiple of the control period.
     kp [N/m] >= 0 and kv [N s/m] >= 0: translational PD gains, tuples of 3 world-axis values
     (kp = 0 is allowed: a free arm; the monitor then reports V as not positive definite).
     kp_rot [N m/rad] >= 0 and kv_rot [N m s/rad] >= 0: rotational PD gains.
@@ -333,6 +342,10 @@ class ControllerConfig(_Record):
     mode: str = _f("continuous", _choice("continuous", "sampled"))
     rate_hz: float = _f(1000.0, _Num("Hz", 0.0, open_lo=True))
     delay_ms: float = _f(0.0, _Num("ms", 0.0))
+    sensor_noise_N: float = _f(0.0, _Num("N", 0.0))
+    sensor_noise_Nm: float = _f(0.0, _Num("N m", 0.0))
+    sensor_filter_hz: float = _f(0.0, _Num("Hz", 0.0))
+    sensor_delay_ms: float = _f(0.0, _Num("ms", 0.0))
     kp: tuple[float, float, float] = _f(1000.0, _Gain3(_Num("N/m", 0.0)))
     kv: tuple[float, float, float] = _f(100.0, _Gain3(_Num("N s/m", 0.0)))
     kp_rot: float = _f(50.0, _Num("N m/rad", 0.0))
@@ -404,6 +417,9 @@ _TABLES: dict[str, type[_Record]] = {
 }
 
 
+_SENSOR_KEYS = ("sensor_noise_N", "sensor_noise_Nm", "sensor_filter_hz", "sensor_delay_ms")
+
+
 def _is_multiple(x: float, dt: float) -> bool:
     n = x / dt
     return abs(n - round(n)) <= _REL_TOL * max(n, 1.0)
@@ -413,7 +429,8 @@ def _is_multiple(x: float, dt: float) -> bool:
 class Scenario:
     """One run, fully described. `name` is run.name or the file stem (run.name mirrors it);
     the rest mirrors the TOML tables.
-    Construction runs the cross-field checks (sampled-mode timing, step times < duration)."""
+    Construction runs the cross-field checks (sampled-mode timing, the sensor chain's needs,
+    step times < duration)."""
 
     name: str
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -445,8 +462,26 @@ class Scenario:
             if not _is_multiple(c.delay_ms * 1e-3, dt):
                 what = f"an integer multiple of model.timestep ({_g(dt * 1e3)} ms)"
                 _fail("controller.delay_ms", what, c.delay_ms)
-        elif c.delay_ms != 0.0:
-            _fail("controller.delay_ms", '0 [ms] unless controller.mode = "sampled"', c.delay_ms)
+            nyquist = c.rate_hz / 2.0
+            if c.sensor_filter_hz >= nyquist:
+                what = f"0 (off) or below controller.rate_hz/2 = {_g(nyquist)} [Hz] (Nyquist)"
+                _fail("controller.sensor_filter_hz", what, c.sensor_filter_hz)
+            if not _is_multiple(c.sensor_delay_ms * 1e-3 * c.rate_hz, 1.0):
+                what = "an integer multiple of the control period 1/controller.rate_hz "
+                what += f"({_g(1e3 / c.rate_hz)} ms)"
+                _fail("controller.sensor_delay_ms", what, c.sensor_delay_ms)
+        else:
+            if c.delay_ms != 0.0:
+                what = '0 [ms] unless controller.mode = "sampled"'
+                _fail("controller.delay_ms", what, c.delay_ms)
+            for key in _SENSOR_KEYS:
+                value = getattr(c, key)
+                if value != 0.0:
+                    raise ScenarioError(
+                        f"controller.{key}",
+                        f'controller.{key}: needs controller.mode = "sampled" (the sensor chain '
+                        f"acts on a digital controller's samples), got {_show(value)}",
+                    )
         for path, steps in (
             ("controller.force_steps", c.force_steps),
             ("targets.steps", self.targets.steps),

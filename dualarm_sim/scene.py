@@ -83,6 +83,7 @@ class SceneParams:
     armature: reflected rotor inertia per joint [kg m^2]. joint_damping [N m s/rad].
     gravity: magnitude of gravity along -z [m/s^2].
     load_mass_estimate: load mass the gravity compensation uses [kg]; None = exact.
+    torque_limit_scale: factor in (0, 1] on every joint's published torque limit [-].
     gravity_compensation: False turns MuJoCo's gravity compensation off (limp-arm tests).
     """
 
@@ -98,6 +99,7 @@ class SceneParams:
     joint_damping: float = 0.0
     gravity: float = 9.81
     load_mass_estimate: float | None = None
+    torque_limit_scale: float = 1.0
     gravity_compensation: bool = True
 
     def __post_init__(self) -> None:
@@ -108,6 +110,10 @@ class SceneParams:
         for name in ("kr", "armature", "joint_damping", "gravity"):
             if not getattr(self, name) >= 0:
                 raise SceneError(f"model.{name}", f"must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.torque_limit_scale <= 1:
+            raise SceneError(
+                "model.torque_limit_scale", f"must be in (0, 1], got {self.torque_limit_scale}"
+            )
         if self.integrator not in INTEGRATORS:
             allowed = ", ".join(INTEGRATORS)
             raise SceneError("model.integrator", f"must be one of {allowed}, got {self.integrator}")
@@ -177,6 +183,8 @@ def _arm_spec(params: SceneParams) -> mujoco.MjSpec:
     for joint in arm.joints:
         joint.armature = params.armature
         joint.damping = [params.joint_damping, 0.0, 0.0]  # linear term only
+        if params.torque_limit_scale != 1.0:  # published limits [UR-SPEC] scaled down
+            joint.actfrcrange = params.torque_limit_scale * joint.actfrcrange
     if params.gravity_compensation:
         for body_name in ARM_BODIES:
             arm.body(body_name).gravcomp = 1.0
@@ -340,6 +348,10 @@ def _exact_xml(spec: mujoco.MjSpec, params: SceneParams) -> ET.Element:
     assert option is not None
     option.set("timestep", _fmt(params.timestep))
     option.set("gravity", _fmt([0.0, 0.0, -params.gravity]))
+    if params.torque_limit_scale != 1.0:
+        for joint in root.iter("joint"):
+            if joint.get("name"):
+                joint.set("actuatorfrcrange", _fmt(spec.joint(joint.get("name")).actfrcrange))
     for tendon in root.iter("spatial"):
         tendon.set("stiffness", _fmt(spec.tendon(tendon.get("name")).stiffness))
     for site in root.iter("site"):

@@ -183,3 +183,10 @@ def test_refusals_and_overrides() -> None:
     env = DualArmEnv(load_scenario("pf_hold"), overrides=["run.duration=0.01", "model.ks=2e4"])
     assert (env.scenario.run.duration, env.scenario.model.ks) == (0.01, 2e4)
     assert env.setup.n_steps == 10
+
+
+def test_a_sensor_chain_is_refused() -> None:
+    """The env observes the true wrench: a scenario with sensor noise/filter/delay is refused
+    instead of silently ignoring them."""
+    with pytest.raises(ScenarioError, match="sensor"):
+        DualArmEnv("realistic_sensor")

@@ -32,6 +32,7 @@ EXPECTED = {
     "pf_force_step",
     "pf_stiff_sensor",
     "sampled_delay",
+    "realistic_sensor",
 }
 
 
@@ -78,6 +79,11 @@ def test_shipped_values() -> None:
     c = sampled.controller
     assert (c.mode, c.rate_hz, c.delay_ms) == ("sampled", 500.0, 2.0)
     assert (sampled.model.integrator, sampled.model.timestep) == ("RK4", 0.00025)
+    real = load_scenario("realistic_sensor")
+    c = real.controller
+    assert (c.strategy, c.mode, c.rate_hz, real.model.timestep) == ("pf", "sampled", 1e3, 2.5e-4)
+    assert (c.sensor_noise_N, c.sensor_noise_Nm) == (0.2, 0.005)
+    assert (c.sensor_filter_hz, c.sensor_delay_ms) == (150.0, 1.0)
 
 
 def test_list_scenarios_sorted_with_descriptions() -> None:
@@ -290,6 +296,60 @@ def test_refuses_rate_not_multiple_of_timestep() -> None:
 def test_refuses_delay_in_continuous_mode() -> None:
     err = refusal({"controller": {"delay_ms": 2.0}})
     assert err.field == "controller.delay_ms" and '"sampled"' in str(err)
+
+
+SENSOR_KEYS = ("sensor_noise_N", "sensor_noise_Nm", "sensor_filter_hz", "sensor_delay_ms")
+
+
+@pytest.mark.parametrize("key", SENSOR_KEYS)
+def test_refuses_sensor_chain_in_continuous_mode(key: str) -> None:
+    err = refusal({"controller": {key: 1.0}})
+    assert err.field == f"controller.{key}"
+    assert str(err).startswith(f'controller.{key}: needs controller.mode = "sampled"')
+    assert "\n" not in str(err) and str(err).endswith("got 1.0")
+
+
+@pytest.mark.parametrize("key", SENSOR_KEYS)
+def test_refuses_negative_sensor_values(key: str) -> None:
+    err = refusal({"controller": {"mode": "sampled", key: -0.1}})
+    assert err.field == f"controller.{key}"
+    assert str(err).startswith(f"controller.{key}: must be a number >= 0 [")
+
+
+def test_refuses_sensor_filter_at_or_above_nyquist() -> None:
+    for fc in (500.0, 800.0):
+        err = refusal({"controller": {"mode": "sampled", "sensor_filter_hz": fc}})
+        assert err.field == "controller.sensor_filter_hz"
+        assert str(err) == (
+            "controller.sensor_filter_hz: must be 0 (off) or below controller.rate_hz/2 = 500 "
+            f"[Hz] (Nyquist), got {fc!r}"
+        )
+    ok = {"mode": "sampled", "sensor_filter_hz": 499.0}
+    assert scenario_from_dict("t", {"controller": ok}).controller.sensor_filter_hz == 499.0
+
+
+def test_refuses_sensor_delay_not_a_multiple_of_the_control_period() -> None:
+    timing = {"model": {"timestep": 0.00025}}
+    for delay in (0.5, 1.25):
+        c = {"mode": "sampled", "rate_hz": 1000.0, "sensor_delay_ms": delay}
+        err = refusal({**timing, "controller": c})
+        assert err.field == "controller.sensor_delay_ms"
+        assert str(err) == (
+            "controller.sensor_delay_ms: must be an integer multiple of the control period "
+            f"1/controller.rate_hz (1 ms), got {delay!r}"
+        )
+    c = {"mode": "sampled", "rate_hz": 500.0, "sensor_delay_ms": 6.0}  # 3 periods of 2 ms
+    assert scenario_from_dict("t", {**timing, "controller": c}).controller.sensor_delay_ms == 6.0
+
+
+def test_refuses_torque_limit_scale_out_of_range() -> None:
+    for scale in (0, -0.5, 1.5):
+        err = refusal({"model": {"torque_limit_scale": scale}})
+        assert err.field == "model.torque_limit_scale"
+        assert str(err).startswith("model.torque_limit_scale: must be a number in (0, 1] [-]")
+    assert scenario_from_dict("t", {"model": {"torque_limit_scale": 0.2}}).model == ModelConfig(
+        torque_limit_scale=0.2
+    )
 
 
 def test_refuses_step_time_beyond_duration() -> None:

@@ -16,6 +16,7 @@ Plugins subclass `Controller`, set ``name`` and implement ``law``; they register
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -130,13 +131,22 @@ class Controller:
         raise NotImplementedError(f"controller {type(self).__name__} must implement law()")
 
     def evaluate(
-        self, model: mujoco.MjModel, data: mujoco.MjData, setpoint: Setpoint | None = None
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        setpoint: Setpoint | None = None,
+        *,
+        sensor: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> ControlOutput:
         """Measure, apply the law, map wrenches to joint torques tau = J^T W (+ injection).
 
         ``setpoint`` defaults to the active one (the monitor passes the one it audits against).
+        ``sensor`` maps the true sensed wrench F_s (6,) to the one the law sees (a stateful
+        `SensorPipeline` in sampled mode, controllers/sensing.py); None = the true wrench.
         """
         state = measure(model, data, self.scene)
+        if sensor is not None:
+            state.F_s = sensor(state.F_s)
         W = self.law(state, self.setpoint if setpoint is None else setpoint)
         tau = np.einsum("aij,ai->j", state.J, W)
         if self.gains.joint_power_injection:

@@ -8,7 +8,9 @@ This is the paper's continuous-time closed loop (THEORY section 3).
 from the current state and held (zero-order hold), and its output reaches the actuators
 ``delay_steps`` later. Euler/implicitfast use MuJoCo's split step (mj_step1, set ctrl,
 mj_step2: bit-identical to mj_step); RK4 computes kinematics with mj_fwdPosition/mj_fwdVelocity
-first, because the split step silently falls back to Euler under RK4 (MUJOCO_NOTES).
+first, because the split step silently falls back to Euler under RK4 (MUJOCO_NOTES). A
+sampled controller may also see its force sensor through noise, a filter and a delay
+(controllers/sensing.py), applied to each sample before the law.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import mujoco
 import numpy as np
 
 from dualarm_sim.controllers.base import Controller
+from dualarm_sim.controllers.sensing import SensorPipeline
 
 
 @contextmanager
@@ -54,24 +57,39 @@ class SampledStepper:
     """Zero-order hold at a controller rate, with an output delay of whole physics steps.
 
     The output queue is primed with the first sample, as if the system had rested in its
-    initial state before t = 0.
+    initial state before t = 0. ``sensor`` (a `SensorPipeline`, controllers/sensing.py, or
+    None) is the sensor chain between the measured and the law's wrench, run once per sample.
+    The controller's memory, i.e. the output queue and the sensor's filter, FIFO and noise
+    generator, is owned here and reset at step 0, so every run from step 0 is deterministic.
     """
 
     mode = "sampled"
 
-    def __init__(self, controller: Controller, *, period_steps: int, delay_steps: int) -> None:
+    def __init__(
+        self,
+        controller: Controller,
+        *,
+        period_steps: int,
+        delay_steps: int,
+        sensor: SensorPipeline | None = None,
+    ) -> None:
         if period_steps < 1 or delay_steps < 0:
             raise ValueError("period_steps must be >= 1 and delay_steps >= 0")
         self.controller = controller
         self.period_steps = period_steps
         self.delay_steps = delay_steps
+        self.sensor = sensor
         self._queue: deque[tuple[int, np.ndarray]] = deque()
         self._split = None
 
     def _sample(self, model: mujoco.MjModel, data: mujoco.MjData, k: int) -> None:
         if k % self.period_steps == 0:
-            tau = self.controller.evaluate(model, data).tau
-            if not self._queue and k == 0:
+            if k == 0:
+                self._queue.clear()
+                if self.sensor is not None:
+                    self.sensor.reset()
+            tau = self.controller.evaluate(model, data, sensor=self.sensor).tau
+            if k == 0:
                 self.controller.write(data, tau)  # primed history for t < delay
             self._queue.append((k + self.delay_steps, tau))
         while self._queue and self._queue[0][0] <= k:

@@ -43,10 +43,15 @@ class References:
     times: tuple[float, ...]
     setpoints: tuple[Setpoint, ...]
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_times", np.asarray(self.times, dtype=float))
+
     def index_at(self, t: float) -> int:
         """Index of the segment active at time t [s] (a jump at t_j is active from t_j on)."""
-        # Times are on the step grid; a half-step tolerance absorbs rounding of t.
-        return int(np.searchsorted(np.asarray(self.times), t + 1e-9, side="right")) - 1
+        if len(self.times) == 1:
+            return 0
+        # Times are on the step grid; a 1 ns tolerance absorbs rounding of t.
+        return int(np.searchsorted(self._times, t + 1e-9, side="right")) - 1
 
     def at(self, t: float) -> Setpoint:
         return self.setpoints[self.index_at(t)]
