@@ -214,8 +214,8 @@ def run(
         scene=scene,
         final_setpoint=setup.controller.references.at(steps * h),
         q_final=data.qpos.copy(),
+        q_home=scene.q_home,
         integrator=scenario.model.integrator,
-        sampled=sampled,
         diverged=status == "diverged",
     )
     summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall)

@@ -5,9 +5,13 @@ Verdicts, in the order they are decided:
 * ``diverged``: the run did not finish (non-finite state, a MuJoCo warning, runaway speed).
 * ``indefinite``: V's potential part is not positive definite about the equilibrium (the
   smallest eigenvalue of its Hessian in joint coordinates is <= PD_REL_TOL * the largest), so a
-  non-increasing V certifies nothing.
+  non-increasing V certifies nothing. The equilibrium is the stationary point where the run
+  settled, or, if it did not settle, the one nearest home (`potential_hessian`).
 * ``inconclusive``: the audit does not close: ``audit_residual_rel_rms`` exceeds the
-  integrator's tolerance, i.e. the V formula does not describe this run (unmodelled power).
+  integrator's tolerance, i.e. the V formula does not describe this run (unmodelled power); or
+  no stationary point of V was found, so definiteness is unknown. It is decided before
+  ``violated``: a positive dV/dt that the power balance cannot explain is not attributed to
+  the law (``first_violation_s`` and ``max_dVdt`` still report it).
 * ``violated``: measured dV/dt exceeds its numerical tolerance at some audited step; the first
   time and the largest excess are reported.
 * ``certified``: none of the above.
@@ -18,8 +22,10 @@ Tolerances and why:
   residual is ~1e-6 (benchmarks/bench_audit.py), so 1e-3 leaves three decades of margin yet
   catches unmodelled power of 0.1 % of the dissipation. Euler and implicitfast are first
   order: their residual is 2-4 % at 1 ms (MUJOCO_NOTES) and halves with dt, so 0.1. Sampled
-  control makes the applied torque jump at each sample: the stencil straddles those kinks
-  (error O(h)), so sampled runs get the first-order tolerance too.
+  control makes the applied torque jump at each sample; the monitor keeps every stencil inside
+  one hold interval, so sampled runs are audited at their integrator's accuracy too (RK4 at
+  0.25 ms with a 500 Hz ZOH: ~1e-8). With fewer than four physics steps per control period no
+  stencil fits and nothing is audited: the audit cannot close and the verdict says so.
 * Relative residuals are rms(residual) / rms(scale) and max|residual| / max(scale) over the
   audited steps, with scale = |predicted| + |known| + |dK/dt|: the power flows the audit has to
   explain (dK/dt, the kinetic/potential exchange, keeps the scale honest when nothing
@@ -28,6 +34,10 @@ Tolerances and why:
   stencil) + POS_ABS_TOL_W +
   ROUNDOFF * max|V| / h (the stencil amplifies round-off of V by ~1.5/h). A step beyond it is a
   positive dV/dt the integration error cannot explain.
+* PD_REL_TOL = 1e-8: the finite-difference Hessian's truncation error is ~1e-8 of its largest
+  curvature (steps of 1e-4 rad), and a stiff F/T sensor (ks ~ 1e6-1e7 N/m) makes the largest
+  eigenvalue ~1e6-1e7 while the softest direction (the rotational PD) stays ~1-10 J/rad^2, so a
+  larger relative threshold would call a positive definite V indefinite.
 * Convergence: tool speeds below 1e-3 m/s and 1e-2 rad/s and tool positions within 1e-3 m of
   their final values, from ``converged_at_s`` to the end of the run.
 """
@@ -45,10 +55,12 @@ from dualarm_sim.monitor.lyapunov import Geometry, LyapunovForm, potential
 from dualarm_sim.scene import Scene
 
 AUDIT_REL_TOL = {"RK4": 1e-3, "Euler": 0.1, "implicitfast": 0.1}
-SAMPLED_AUDIT_REL_TOL = 0.1
 POS_ABS_TOL_W = 1e-9
 ROUNDOFF = 1e-13
-PD_REL_TOL = 1e-6
+PD_REL_TOL = 1e-8
+EQUILIBRIUM_GRAD_TOL = 1e-8
+NEWTON_ITERATIONS = 30
+NEWTON_MAX_TRAVEL = 1.0  # [rad] a search that goes further has left the start's basin
 CONVERGED_SPEED = (1e-3, 1e-2)  # [m/s], [rad/s]
 CONVERGED_POSITION = 1e-3  # [m]
 VERDICTS = ("certified", "indefinite", "violated", "inconclusive", "diverged")
@@ -73,6 +85,7 @@ class Verdict:
     converged_at_s: float | None
     V_hessian_min_eig: float
     V_hessian_max_eig: float
+    V_equilibrium_found: bool
 
     def as_dict(self) -> dict[str, float | str | None]:
         return dict(self.__dict__)
@@ -90,20 +103,42 @@ def _geometry_at(scene: Scene, data: mujoco.MjData, q: np.ndarray) -> Geometry:
     )
 
 
-def potential_hessian(
-    scene: Scene, form: LyapunovForm, setpoint: Setpoint, q_start: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Equilibrium q* of V's potential part near q_start, and its Hessian there (nq, nq).
+@dataclass(frozen=True)
+class Equilibrium:
+    """A stationary point q* of V's potential part and its Hessian there.
 
-    Newton iterations on finite differences (central, steps 1e-6 rad for the gradient and
-    1e-4 rad for the Hessian: truncation ~1e-8 relative, round-off ~1e-8 of U). Newton also
-    converges to a saddle, which is what an indefinite V has.
+    q: joint positions [rad] (nq,); H: Hessian [J/rad^2] (nq, nq); grad_norm: |grad U(q*)|
+    [J/rad]; found: the search converged (|grad U| <= EQUILIBRIUM_GRAD_TOL * max|eig H| * 1 rad,
+    i.e. q* is within ~1e-8 rad of the stationary point).
+    """
+
+    q: np.ndarray
+    H: np.ndarray
+    grad_norm: float
+    found: bool
+
+
+def potential_hessian(
+    scene: Scene,
+    form: LyapunovForm,
+    setpoint: Setpoint,
+    q_starts: tuple[np.ndarray, ...],
+) -> Equilibrium:
+    """The stationary point of V's potential part nearest the given starts, and its Hessian.
+
+    Plain Newton on finite differences (central; 1e-6 rad for the gradient, 1e-4 rad for the
+    Hessian: truncation ~1e-8 of the largest curvature; the gradient's noise floor is ~1e-7
+    J/rad). Newton converges to a saddle as well as to a minimum, which is what an indefinite
+    V has near its equilibrium; a search that travels more than NEWTON_MAX_TRAVEL from its
+    start has left that start's basin and is abandoned. The starts are tried in order and the
+    first that converges is returned; if none does, the first start's last iterate is
+    returned with ``found = False``.
     """
     data = mujoco.MjData(scene.model)
     nq = scene.model.nq
 
     def U(q: np.ndarray) -> float:
-        return potential(form, _geometry_at(scene, data, q), setpoint)
+        return float(potential(form, _geometry_at(scene, data, q), setpoint))
 
     def hessian(q: np.ndarray, eps: float = 1e-4) -> np.ndarray:
         H = np.empty((nq, nq))
@@ -122,15 +157,26 @@ def potential_hessian(
         E = np.eye(nq) * eps
         return np.array([(U(q + E[i]) - U(q - E[i])) / (2 * eps) for i in range(nq)])
 
-    q = q_start.copy()
-    H = hessian(q)
-    for _ in range(8):
-        grad = gradient(q)
-        if np.linalg.norm(grad) < 1e-9:
-            break
-        q = q - np.linalg.lstsq(H, grad, rcond=1e-12)[0]
-        H = hessian(q)
-    return q, H
+    first: Equilibrium | None = None
+    for q_start in q_starts:
+        q = np.array(q_start, dtype=float)
+        H, grad = hessian(q), gradient(q)
+        found = False
+        for _ in range(NEWTON_ITERATIONS):
+            tol = EQUILIBRIUM_GRAD_TOL * max(float(np.max(np.abs(np.linalg.eigvalsh(H)))), 1e-12)
+            if np.linalg.norm(grad) <= tol:
+                found = True
+                break
+            q = q - np.linalg.lstsq(H, grad, rcond=1e-12)[0]
+            if np.max(np.abs(q - q_start)) > NEWTON_MAX_TRAVEL:
+                break  # wandered off to another branch: not the equilibrium near this start
+            H, grad = hessian(q), gradient(q)
+        result = Equilibrium(q=q, H=H, grad_norm=float(np.linalg.norm(grad)), found=found)
+        if found:
+            return result
+        first = result if first is None else first
+    assert first is not None
+    return first
 
 
 def convergence_time(series: MonitorSeries) -> float | None:
@@ -153,8 +199,8 @@ def decide(
     scene: Scene,
     final_setpoint: Setpoint,
     q_final: np.ndarray,
+    q_home: np.ndarray,
     integrator: str,
-    sampled: bool,
     diverged: bool,
 ) -> Verdict:
     """Compute the summary statistics and the verdict of a run's monitor series."""
@@ -165,7 +211,7 @@ def decide(
     # The power flows the audit explains: dissipation, known terms and the kinetic/potential
     # exchange. The residual is judged against them (an undamped system has no dissipation).
     scale = np.abs(f["dVdt_predicted"]) + np.abs(f["P_known"]) + np.abs(f["dKdt"])
-    tol_rel = SAMPLED_AUDIT_REL_TOL if sampled else AUDIT_REL_TOL[integrator]
+    tol_rel = AUDIT_REL_TOL[integrator]
     vmax = float(np.max(np.abs(V))) if V.size else 0.0
     # A stencil's error depends on the power flows over its whole window (up to four steps
     # either side), so the tolerance at k scales with their maximum there.
@@ -189,17 +235,23 @@ def decide(
     # 1 uJ floor: below it both energies are round-off and a ratio would mean nothing.
     energy_scale = max(float(np.max(f["kinetic_joint_space"] + f["V_spring"])), 1e-6)
     mismatch = float(np.max(kin_err + spring_err)) / energy_scale if V.size else float("nan")
+    converged_at = None if diverged else convergence_time(series)
+    found = False
     if diverged or not np.all(np.isfinite(q_final)):
         eig = np.array([np.nan])
     else:
-        _, H = potential_hessian(scene, form, final_setpoint, q_final)
-        eig = np.linalg.eigvalsh(H)
+        # The equilibrium the run was meant to reach: where it settled if it did, otherwise
+        # the stationary point nearest the home configuration.
+        starts = (q_final, q_home) if converged_at is not None else (q_home, q_final)
+        equilibrium = potential_hessian(scene, form, final_setpoint, starts)
+        eig = np.linalg.eigvalsh(equilibrium.H)
+        found = equilibrium.found
     min_eig, max_eig = float(eig.min()), float(eig.max())
     if diverged:
         verdict = "diverged"
-    elif not min_eig > PD_REL_TOL * max_eig:
+    elif found and not min_eig > PD_REL_TOL * max_eig:
         verdict = "indefinite"
-    elif not rel_rms <= tol_rel:
+    elif not found or not rel_rms <= tol_rel:
         verdict = "inconclusive"
     elif positive.any():
         verdict = "violated"
@@ -218,7 +270,8 @@ def decide(
         audit_residual_rel_max=rel_max,
         audit_tolerance=tol_rel,
         mujoco_energy_mismatch=mismatch,
-        converged_at_s=None if diverged else convergence_time(series),
+        converged_at_s=converged_at,
         V_hessian_min_eig=min_eig,
         V_hessian_max_eig=max_eig,
+        V_equilibrium_found=found,
     )
