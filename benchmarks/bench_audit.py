@@ -27,7 +27,8 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=2.0)
     args = parser.parse_args()
     print(f"{args.scenario}, {args.duration} s, mujoco {mujoco.__version__}")
-    print(f"{'integrator':12s} {'dt [s]':>8s} {'rel rms':>10s} {'rel max':>10s} {'order':>6s} verdict")
+    columns = f"{'integrator':12s} {'dt [s]':>8s} {'rel rms':>10s} {'rel max':>10s}"
+    print(f"{columns} {'order':>6s} verdict")
     for integrator in ("RK4", "implicitfast", "Euler"):
         previous = None
         for dt in TIMESTEPS:

@@ -97,7 +97,10 @@ def main() -> None:
             walls.append(fn.wall / args.steps * 1e6)
         results.append((name + " [loop only]", statistics.median(walls)))
     base = results[0][1]
-    print(f"{args.integrator}, 1 ms, {args.steps} steps, median of {args.repeats}, mujoco {mujoco.__version__}")
+    print(
+        f"{args.integrator}, 1 ms, {args.steps} steps, median of {args.repeats}, "
+        f"mujoco {mujoco.__version__}"
+    )
     print(f"{'':32s} {'us/step':>9s} {'x raw':>7s} {'+us vs prev':>12s}")
     prev = None
     for name, us in results:
