@@ -2,8 +2,8 @@
 
 `run` builds the scene and controller from a scenario (build.py), writes the resolved
 scenario and the exact compiled model into the run directory first, then steps. After every
-step the energy monitor observes the new state; rows whose dV/dt is final (two steps later)
-go to the recorder with the control state of the same step. Divergence (non-finite state, a
+step the energy monitor observes the new state; each block of states it has processed goes to
+the recorder as /monitor and /control rows (docs/ARCHITECTURE.md). Divergence (non-finite state, a
 MuJoCo warning, runaway joint speed) ends the run with status "diverged"; Ctrl-C with
 "interrupted"; both still write every file.
 """
@@ -180,6 +180,7 @@ def run(
 
     status, reason, diverged_at, steps = "completed", None, None, 0
     stepper = setup.stepper
+    t0 = time.perf_counter()
     wall = 0.0
     try:
         # Sampled mode runs with no callback installed: a foreign one would overwrite the hold.
@@ -201,7 +202,7 @@ def run(
             wall = time.perf_counter() - t0
     except KeyboardInterrupt:
         status = "interrupted"
-        wall = time.perf_counter() - t0 if "t0" in locals() else 0.0
+        wall = time.perf_counter() - t0
     finally:
         monitor.finish()
         emit()
