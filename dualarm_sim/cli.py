@@ -244,6 +244,10 @@ def build_parser() -> argparse.ArgumentParser:
     from dualarm_sim.check import add_check_parser
 
     add_check_parser(sub)  # dualarm check: golden-record regression check (check.py)
+
+    from dualarm_sim.linearize import add_linearize_parser
+
+    add_linearize_parser(sub)  # dualarm linearize: closed-loop Jacobian, modes (linearize.py)
     return parser
 
 
