@@ -248,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     from dualarm_sim.linearize import add_linearize_parser
 
     add_linearize_parser(sub)  # dualarm linearize: closed-loop Jacobian, modes (linearize.py)
+
+    from dualarm_sim.sweep import add_sweep_parser
+
+    add_sweep_parser(sub)  # dualarm sweep: parameter grids, table, stability maps (sweep/)
     return parser
 
 

@@ -1,0 +1,151 @@
+"""Sweep throughput: single-run time, per-point overheads, and a parallel sweep against
+the ideal ``single-run time x points / workers``.
+
+    python benchmarks/bench_sweep.py [--points 200] [--duration 5] [--workers 2]
+                                     [--scenario pp_hold] [--scheduler ADDRESS]
+
+Measured in this process first (medians of ``--repeats``, after a warm-up run):
+  worker start        spawn a Python process, import the package, `worker_init` (once per
+                      worker, not per point: workers are reused for the whole sweep)
+  model compile       build_scene for the scenario (per point: the model depends on it)
+  setup_run           compile + home IK + controller + initial data (per point)
+  single run          runner.run, no sinks (what `dualarm run` does minus recording);
+                      "stepping" is its physics loop, the rest is setup + the verdict
+  linearize           dualarm_sim.linearize.linearize (per point, if installed)
+  run_point           one sweep point in this process: run + linearize + bookkeeping
+Then a sweep of ``--points`` seeded random points over controller.kp and controller.kv (a
+stable region, so every run lasts the full duration), on ``--workers`` local processes (or
+a Dask scheduler). Target: sweep time <= 2 x single run x points / workers.
+The machines are shared and noisy: the load average is printed with the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from dualarm_sim.build import scene_params, setup_run
+from dualarm_sim.runner import run
+from dualarm_sim.scenario import load_scenario
+from dualarm_sim.scene import build_scene
+from dualarm_sim.sweep import SweepSpec, plan_sweep, run_point, run_sweep
+from dualarm_sim.sweep.execute import linearize_available, local_cores
+
+GRID = ("controller.kp=800:1200:lin2", "controller.kv=80:120:lin2")
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples)
+
+
+def worker_start(repeats: int) -> tuple[float, float]:
+    """(bare interpreter start, start + import + worker_init) [s], medians."""
+    code = "import dualarm_sim.sweep.execute as e; e.worker_init()"
+    bare = median_time(lambda: subprocess.run([sys.executable, "-c", "pass"], check=True), repeats)
+    full = median_time(lambda: subprocess.run([sys.executable, "-c", code], check=True), repeats)
+    return bare, full
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, default=200)
+    parser.add_argument("--duration", type=float, default=5.0, help="run.duration [s]")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--scenario", default="pp_hold")
+    parser.add_argument("--scheduler", help="Dask scheduler address (default: local pool)")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    sets = (f"run.duration={args.duration}",)
+    scenario = load_scenario(args.scenario, sets)
+    steps = round(args.duration / scenario.model.timestep)
+    print(
+        f"scenario {args.scenario}, {args.duration:g} s = {steps} steps at "
+        f"{1 / scenario.model.timestep:g} Hz; {local_cores()} usable cores; "
+        f"load average {os.getloadavg()[0]:.2f}"
+    )
+
+    with tempfile.TemporaryDirectory() as tmp:
+        counter = iter(range(10**6))
+
+        def one_run() -> dict:
+            return run(scenario, out_dir=Path(tmp) / f"run{next(counter)}").summary
+
+        one_run()  # warm-up: imports, caches
+        bare, started = worker_start(args.repeats)
+        compile_s = median_time(lambda: build_scene(scene_params(scenario)), args.repeats * 3)
+        setup_s = median_time(lambda: setup_run(scenario), args.repeats * 3)
+        runs = [(time.perf_counter(), one_run(), time.perf_counter()) for _ in range(args.repeats)]
+        single = statistics.median(t1 - t0 for t0, _, t1 in runs)
+        stepping = statistics.median(s["wall_time_s"] for _, s, _ in runs)
+        if linearize_available():
+            from dualarm_sim.linearize import linearize
+
+            lin_s: float | None = median_time(lambda: linearize(scenario), args.repeats)
+        else:
+            lin_s = None
+        point = median_time(lambda: run_point(scenario), args.repeats)
+
+    print(
+        f"worker start         {started:8.3f} s  (bare interpreter {bare:.3f} s; once per worker)"
+    )
+    print(f"model compile        {compile_s * 1e3:8.1f} ms (per point)")
+    print(f"setup_run            {setup_s * 1e3:8.1f} ms (per point, includes the compile)")
+    print(
+        f"single run           {single:8.3f} s  (stepping {stepping:.3f} s = "
+        f"{stepping / steps * 1e6:.0f} us/step; setup + verdict {single - stepping:.3f} s)"
+    )
+    print(
+        "linearize            "
+        + (f"{lin_s:8.3f} s  (per point)" if lin_s is not None else "     n/a (not installed)")
+    )
+    print(f"run_point            {point:8.3f} s  (one sweep point in this process)")
+
+    workers = args.workers
+    plan = plan_sweep(SweepSpec(args.scenario, grids=GRID, sets=sets, samples=args.points, seed=0))
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        result = run_sweep(plan, Path(tmp), workers=workers, scheduler=args.scheduler)
+        sweep_s = time.perf_counter() - t0
+        with open(result.table, newline="") as f:
+            rows = list(csv.DictReader(f))
+    assert result.complete, "the sweep did not finish"
+    statuses = {r["status"] for r in rows}
+    mean_point = statistics.fmean(float(r["wall_time_s"]) for r in rows)
+    ideal = single * args.points / workers
+    ideal_point = point * args.points / workers
+    backend = f"Dask {args.scheduler}" if args.scheduler else f"{workers} local processes"
+    print(
+        f"sweep                {sweep_s:8.2f} s  ({args.points} points on {backend}; "
+        f"statuses {sorted(statuses)}; verdicts {result.counts})"
+    )
+    print(
+        f"  point in a worker  {mean_point:8.3f} s  mean wall_time_s "
+        f"(vs {point:.3f} s alone: x{mean_point / point:.2f} from sharing the cores)"
+    )
+    print(
+        f"  per-point overhead {(sweep_s * workers / args.points - mean_point) * 1e3:8.1f} ms "
+        "(sweep time x workers / points - mean point time: scheduling, start, table)"
+    )
+    print(f"ideal = single run x points / workers = {ideal:.2f} s")
+    print(
+        f"ratio sweep / ideal  {sweep_s / ideal:8.2f}  (target <= 2); against run_point "
+        f"(run + linearize) x points / workers = {ideal_point:.2f} s: {sweep_s / ideal_point:.2f}"
+    )
+    print(f"load average after   {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
