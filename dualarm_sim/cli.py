@@ -247,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from dualarm_sim.linearize import add_linearize_parser
 
-    add_linearize_parser(sub)  # dualarm linearize: closed-loop Jacobian, modes (linearize.py)
+    add_linearize_parser(sub)  # dualarm linearize: closed-loop Jacobian, modes (linearize/)
 
     from dualarm_sim.sweep import add_sweep_parser
 

@@ -1,4 +1,4 @@
-"""The closed-loop linearisation (dualarm_sim/linearize.py): its Jacobians against independent
+"""The closed-loop linearisation (dualarm_sim/linearize/): its Jacobians against independent
 finite differences and against the real steppers, its modes against the motion of a small
 perturbation, and its verdict against the simulated outcome (shipped scenarios, a stiff-sensor
 grid under Euler at 1 ms, slow and delayed sampled control).
