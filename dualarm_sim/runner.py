@@ -111,12 +111,14 @@ def divergence(data: mujoco.MjData) -> str | None:
     """Why the state has diverged, or None: a MuJoCo warning (it would otherwise silently
     reset the state), a non-finite state, or a joint speed beyond QVEL_RUNAWAY (an unstable
     wrist spins at ~2400 rad/s without ever producing NaN, MUJOCO_NOTES)."""
-    if np.any(data.warning.number):
-        names = [w.name for w in mujoco.mjtWarning.__members__.values() if data.warning.number[w]]
+    warnings = data.warning.number
+    if warnings.any():
+        names = [w.name for w in mujoco.mjtWarning.__members__.values() if warnings[w]]
         return "MuJoCo warning: " + ", ".join(names)
-    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+    speed = float(np.max(np.abs(data.qvel)))  # NaN if any velocity is NaN
+    if not (np.isfinite(speed) and np.isfinite(data.qpos.sum())):
         return "non-finite state"
-    if np.max(np.abs(data.qvel)) > QVEL_RUNAWAY:
+    if speed > QVEL_RUNAWAY:
         return f"runaway joint speed > {QVEL_RUNAWAY} rad/s"
     return None
 

@@ -169,6 +169,7 @@ class EnergyMonitor:
         self._gravcomp = np.zeros((B, nv))
         self._ctrl = np.zeros((B, nv))
         self._energy = np.zeros((B, 2))
+        self._xipos = np.zeros((B, m.nbody, 3))
         self._block_start = 0  # first state index in the block buffers
         self._observed = 0  # states observed so far
         self._processed = 0  # states whose per-state quantities are computed
@@ -187,6 +188,8 @@ class EnergyMonitor:
         for arm in scene.arms:
             self._limit[arm.dof_adr] = arm.torque_limit
         self._mass = m.body_mass.copy()
+        self._gravity = m.opt.gravity.copy()
+        self._grasp = scene.grasp_site
 
     # -- per step: only what needs MuJoCo ---------------------------------------------------
     def observe(self, data: mujoco.MjData, k: int) -> None:
@@ -207,16 +210,16 @@ class EnergyMonitor:
         self.qvel[k] = s.qvel
         self.p[k] = s.site_xpos[self._sites]
         self.R[k] = s.site_xmat[self._sites].reshape(2, 3, 3)
-        self.p_G[k] = s.site_xpos[self.scene.grasp_site]
-        self.R_G[k] = s.site_xmat[self.scene.grasp_site].reshape(3, 3)
+        self.p_G[k] = s.site_xpos[self._grasp]
+        self.R_G[k] = s.site_xmat[self._grasp].reshape(3, 3)
         J = self._J[b]
         for i, site in enumerate(self._sites):
             mujoco.mj_jacSite(m, s, J[i, :3], J[i, 3:], site)
         mujoco.mj_mulM(m, s, self._Mqd[b], s.qvel)
         self._gravcomp[b] = s.qfrc_gravcomp
         # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
-        self._energy[b, 0] = s.energy[1]
-        self._energy[b, 1] = s.energy[0] + self._mass @ (s.xipos @ m.opt.gravity)
+        self._energy[b] = s.energy  # potential (gravity + tendon springs), kinetic
+        self._xipos[b] = s.xipos  # the gravity potential is taken off per block
         if self.sampled:
             # data.ctrl is the torque held during step k - 1; state 0 gets step 0's (below).
             ctrl = self._ctrl[b]
@@ -260,8 +263,10 @@ class EnergyMonitor:
         f["V"][:] = kin_w + U
         f["kinetic_joint_space"][:] = kin.sum(axis=1)
         f["V_spring"][:] = spring_energy(geo, self.form.ks, self.form.kr)
-        f["energy_mujoco_kinetic"][:] = self._energy[:nb, 0]
-        f["energy_mujoco_spring"][:] = self._energy[:nb, 1]
+        # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
+        U_gravity = -np.einsum("b,kbj,j->k", self._mass, self._xipos[:nb], self._gravity)
+        f["energy_mujoco_kinetic"][:] = self._energy[:nb, 1]
+        f["energy_mujoco_spring"][:] = self._energy[:nb, 0] - U_gravity
         wq = self._w_dof * qvel
         f["dVdt_predicted"][:] = predicted_dissipation(self.form, xdot)
         f["P_joint_damping"][:] = -np.sum(wq * self._damping * qvel, axis=1)
@@ -314,42 +319,45 @@ class EnergyMonitor:
         return V
 
     def _derivatives(self, start: int, stop: int) -> None:
-        """dV/dt, dK/dt and the residual for states start..stop-1 (their windows are known)."""
+        """dV/dt, dK/dt and the residual for states start..stop-1 (their windows are known).
+
+        Vectorised over the states; only windows that hold states of another setpoint segment
+        are re-evaluated one by one (against the audited state's setpoint).
+        """
         f, h, last = self.fields, self.h, self._processed - 1
+        sl = slice(start, stop)
         if last < 4:  # fewer than five states in the whole run
             if last >= 1:
                 f["dVdt"][: last + 1] = np.gradient(f["V"][: last + 1], h)
                 f["dKdt"][: last + 1] = np.gradient(self._kin_w[: last + 1], h)
             self.audited[: last + 1] = False
         else:
-            self._changes = np.flatnonzero(np.diff(self.hold[: last + 1])) + 1
-            for k in range(start, stop):
-                first, end = self._interval(k, last)
-                lo = min(max(k - 2, first), end - 4)
-                if lo < first:  # interval shorter than four steps: no stencil fits inside
-                    lo = min(max(k - 2, 0), last - 4)
-                    inside = False
-                else:
-                    inside = True
-                stencil = _STENCILS[k - lo]
-                seg = self.segment[k]
-                smooth = inside and bool(np.all(self.segment[lo : lo + 5] == seg))
-                V = f["V"][lo : lo + 5] if smooth else self._V_window(lo, seg)
-                f["dVdt"][k] = float(stencil @ V) / (12.0 * h)
-                f["dKdt"][k] = float(stencil @ self._kin_w[lo : lo + 5]) / (12.0 * h)
-                self.audited[k] = smooth
-        sl = slice(start, stop)
+            k = np.arange(start, stop)
+            first, end = self._intervals(k, last)
+            lo = np.minimum(np.maximum(k - 2, first), end - 4)
+            inside = lo >= first  # else the hold interval is shorter than four steps
+            lo = np.where(inside, lo, np.clip(k - 2, 0, last - 4))
+            window = lo[:, None] + np.arange(5)
+            stencil = _STENCILS[k - lo] / (12.0 * h)
+            seg = self.segment[k]
+            smooth = inside & np.all(self.segment[window] == seg[:, None], axis=1)
+            V = f["V"][window]
+            for i in np.flatnonzero(np.any(self.segment[window] != seg[:, None], axis=1)):
+                V[i] = self._V_window(int(lo[i]), int(seg[i]))
+            f["dVdt"][sl] = np.sum(stencil * V, axis=1)
+            f["dKdt"][sl] = np.sum(stencil * self._kin_w[window], axis=1)
+            self.audited[sl] = smooth
         f["residual"][sl] = f["dVdt"][sl] - f["dVdt_predicted"][sl] - f["P_known"][sl]
 
-    def _interval(self, k: int, last: int) -> tuple[int, int]:
-        """First and last state of the smooth (hold) interval that state k is audited in."""
+    def _intervals(self, k: np.ndarray, last: int) -> tuple[np.ndarray, np.ndarray]:
+        """First and last state of the smooth (hold) interval each state k is audited in."""
         if not self.sampled:
-            return 0, last
-        changes = self._changes  # states at which a new hold interval's first step ends
-        i = int(np.searchsorted(changes, k, side="right"))  # intervals begun at or before k
-        first = int(changes[i - 1]) - 1 if i > 0 else 0
-        end = int(changes[i]) - 1 if i < len(changes) else last
-        return first, end
+            return np.zeros_like(k), np.full_like(k, last)
+        # States at which a new hold interval's first step ends.
+        changes = np.flatnonzero(np.diff(self.hold[: last + 1])) + 1
+        i = np.searchsorted(changes, k, side="right")  # intervals begun at or before k
+        bounds = np.concatenate([[1], changes, [last + 1]])
+        return bounds[i] - 1, bounds[i + 1] - 1
 
     def ready(self) -> range:
         """Indices whose rows became final since the last call."""
