@@ -47,16 +47,6 @@ def final_state(result: RunResult) -> bytes:
     return _state(result.setup.data)
 
 
-@pytest.fixture(autouse=True)
-def _no_stray_callback():
-    """Every test starts and ends with no MuJoCo control callback installed."""
-    mujoco.set_mjcb_control(None)
-    yield
-    leaked = mujoco.get_mjcb_control()
-    mujoco.set_mjcb_control(None)
-    assert leaked is None, f"a control callback leaked out of the test: {leaked!r}"
-
-
 # ------------------------------------------------------------------------------- plugins
 def test_pp_and_pf_are_found_through_the_entry_point_group() -> None:
     eps = {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}

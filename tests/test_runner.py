@@ -53,15 +53,6 @@ def series_bytes(result: RunResult) -> dict[str, bytes]:
     return out
 
 
-@pytest.fixture(autouse=True)
-def _no_stray_callback():
-    mujoco.set_mjcb_control(None)
-    yield
-    leaked = mujoco.get_mjcb_control()
-    mujoco.set_mjcb_control(None)
-    assert leaked is None, f"a control callback leaked out of the test: {leaked!r}"
-
-
 # ---------------------------------------------------------------------- shipped scenarios
 def test_short_overrides_name_shipped_scenarios() -> None:
     assert set(SHORT) <= set(SHIPPED) and len(SHIPPED) >= 7

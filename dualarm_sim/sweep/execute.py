@@ -91,17 +91,10 @@ SUMMARY_COLUMNS = (
     "diverged_at_s",
 )
 RESULT_COLUMNS = (
-    "verdict",
-    "status",
+    *SUMMARY_COLUMNS[:2],
     "spectral_radius",
     "linearized_verdict",
-    "converged_at_s",
-    "max_dVdt",
-    "final_internal_force_N",
-    "audit_residual_rel_rms",
-    "V_hessian_min_eig",
-    "saturated_steps",
-    "diverged_at_s",
+    *SUMMARY_COLUMNS[2:],
     "wall_time_s",
     "error",
 )
