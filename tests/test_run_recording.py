@@ -119,6 +119,24 @@ def test_replay_of_a_complete_run_is_a_valid_rrd(tmp_path) -> None:
     assert _rrd_ok(replayed)
 
 
+def test_replay_of_a_real_run_equals_the_live_recording(tmp_path) -> None:
+    """The Rerun recording rebuilt from run.mcap alone is identical in content and layout to
+    the one the run wrote live (`rerun rrd compare`; pp_step has no NaN, which rrd compare
+    would count as different from itself)."""
+    _, out = _recorded(tmp_path, "pp_step", "run.duration=1.2")
+    replayed = tmp_path / "replayed.rrd"
+    done = subprocess.run(
+        [*DUALARM, "replay", str(out), "--save", str(replayed)], capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    compare = subprocess.run(
+        [str(rerun_cli_path()), "rrd", "compare", "--unordered", str(out / "run.rrd"),
+         str(replayed)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert compare.returncode == 0, compare.stdout[-2000:] + compare.stderr[-2000:]
+
+
 def test_kill_9_mid_run_leaves_a_readable_mcap_and_replay_recovers_it(tmp_path) -> None:
     """SIGKILL mid-run: the MCAP has no summary, but everything up to the last flushed block is
     readable (loss bounded by one 1000-step block, i.e. 1 s at 1 kHz) and `dualarm replay`
