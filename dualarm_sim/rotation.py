@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import numpy as np
 
-_ROW, _COL = np.array([2, 0, 1]), np.array([1, 2, 0])
+# Flat indices of S32, S13, S21 and of S23, S31, S12 in a row-major 3x3 matrix.
+_FLAT_A, _FLAT_B = np.array([7, 2, 3]), np.array([5, 6, 1])
 
 
 def vee(S: np.ndarray) -> np.ndarray:
     """Axial vector of the skew part of 3x3 matrices: 1/2 [S32-S23, S13-S31, S21-S12], (..., 3)."""
-    return 0.5 * (S[..., _ROW, _COL] - S[..., _COL, _ROW])
+    # One flat index per element is ~3x faster than two; ravel is the cheapest view of one.
+    flat = S.ravel() if S.ndim == 2 else S.reshape(S.shape[:-2] + (9,))
+    return 0.5 * (flat[..., _FLAT_A] - flat[..., _FLAT_B])
 
 
 def orientation_potential(R: np.ndarray, R_d: np.ndarray, k_rot: float) -> np.ndarray | float:
