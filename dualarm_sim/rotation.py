@@ -17,7 +17,7 @@ _FLAT_A, _FLAT_B = np.array([7, 2, 3]), np.array([5, 6, 1])
 def vee(S: np.ndarray) -> np.ndarray:
     """Axial vector of the skew part of 3x3 matrices: 1/2 [S32-S23, S13-S31, S21-S12], (..., 3)."""
     # One flat index per element is ~3x faster than two; ravel is the cheapest view of one.
-    flat = S.ravel() if S.ndim == 2 else S.reshape(S.shape[:-2] + (9,))
+    flat = S.ravel() if S.ndim == 2 else S.reshape((*S.shape[:-2], 9))
     return 0.5 * (flat[..., _FLAT_A] - flat[..., _FLAT_B])
 
 
