@@ -90,8 +90,8 @@ def test_zero_gains_conserve_V_to_integrator_accuracy(tmp_path) -> None:
 
 def test_euler_residual_converges_at_first_order(tmp_path) -> None:
     """Euler's power-balance residual halves with dt (measured 2.5e-2, 1.2e-2, 6.1e-3 at 1,
-    0.5, 0.25 ms: benchmarks/bench_audit.py); RK4's falls ~16x (fourth order). Ratios are asserted with margins that
-    still tell first from second order and fourth from third."""
+    0.5, 0.25 ms: benchmarks/bench_audit.py); RK4's falls ~16x (fourth order). Ratios are
+    asserted with margins that still tell first from second order and fourth from third."""
     rms = {}
     for integrator in ("Euler", "RK4"):
         for dt in (1e-3, 5e-4):

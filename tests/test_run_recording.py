@@ -101,6 +101,13 @@ def test_logging_on_or_off_gives_bit_identical_physics(tmp_path) -> None:
         np.testing.assert_array_equal(values, logged.monitor.series().fields[name], err_msg=name)
 
 
+def _replay(source, rrd) -> subprocess.CompletedProcess:
+    """`dualarm replay SOURCE --save RRD` as a user runs it."""
+    return subprocess.run(
+        [*DUALARM, "replay", str(source), "--save", str(rrd)], capture_output=True, text=True
+    )
+
+
 def _rrd_ok(path) -> bool:
     return subprocess.run([str(rerun_cli_path()), "rrd", "verify", str(path)]).returncode == 0
 
@@ -111,9 +118,7 @@ def test_replay_of_a_complete_run_is_a_valid_rrd(tmp_path) -> None:
     _, out = _recorded(tmp_path, "pp_hold", "run.duration=0.5")
     assert _rrd_ok(out / "run.rrd")
     replayed = tmp_path / "replayed.rrd"
-    done = subprocess.run(
-        [*DUALARM, "replay", str(out), "--save", str(replayed)], capture_output=True, text=True
-    )
+    done = _replay(out, replayed)
     assert done.returncode == 0, done.stderr
     assert "replayed 501 steps" in done.stdout
     assert _rrd_ok(replayed)
@@ -125,9 +130,7 @@ def test_replay_of_a_real_run_equals_the_live_recording(tmp_path) -> None:
     would count as different from itself)."""
     _, out = _recorded(tmp_path, "pp_step", "run.duration=1.2")
     replayed = tmp_path / "replayed.rrd"
-    done = subprocess.run(
-        [*DUALARM, "replay", str(out), "--save", str(replayed)], capture_output=True, text=True
-    )
+    done = _replay(out, replayed)
     assert done.returncode == 0, done.stderr
     compare = subprocess.run(
         [str(rerun_cli_path()), "rrd", "compare", "--unordered", str(out / "run.rrd"),
@@ -159,9 +162,7 @@ def test_kill_9_mid_run_leaves_a_readable_mcap_and_replay_recovers_it(tmp_path) 
     np.testing.assert_array_equal(rec.t_ns, np.arange(rec.n_steps) * 1_000_000)
     assert np.all(np.isfinite(rec.topics["/monitor"]))
     replayed = tmp_path / "killed.rrd"
-    done = subprocess.run(
-        [*DUALARM, "replay", str(mcap), "--save", str(replayed)], capture_output=True, text=True
-    )
+    done = _replay(mcap, replayed)
     assert done.returncode == 0, done.stderr
     assert "recovered" in done.stdout
     assert _rrd_ok(replayed)
