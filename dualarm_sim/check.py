@@ -4,10 +4,11 @@
 
 Each scenario (all shipped ones by default; names or .toml paths) is run through
 `runner.run` into a temporary directory with no sinks, and the metrics of its summary are
-compared with ``<golden>/<scenario>.toml`` (default ``tests/golden/``) under the tolerances of
-`TOLERANCES`, the one table that says how each metric may move and why. The result is a table
-(scenario, metric, golden, now, tolerance, pass/FAIL); the exit status is 1 when any metric is
-outside its tolerance (a verdict or status change always is), 0 otherwise.
+compared with ``<golden>/<scenario>.toml`` (default ``dualarm_sim/golden/``, package data)
+under the tolerances of `TOLERANCES`, the one table that says how each metric may move and
+why. The result is a table (scenario, metric, golden, now, tolerance, pass/FAIL); the exit
+status is 1 when any metric is outside its tolerance (a verdict or status change always is),
+0 otherwise.
 
 ``--update`` rewrites the golden records from the current runs (after a deliberate change) and
 prints the unified diff it wrote.

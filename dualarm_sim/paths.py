@@ -1,9 +1,28 @@
-"""Where the repository's model and scenario files live (the package is installed editable)."""
+"""Where the package's data lives and where outputs go.
 
+Package data (the arm and scene MJCF, the shipped scenarios, their golden records) is inside
+the package and found through `importlib.resources`, so an installed wheel works from any
+directory. Outputs (run and sweep directories) go under the user's current directory,
+``./logs/``, or under ``$DUALARM_LOGS_DIR`` when that environment variable is set; never into
+the installed package.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib.resources import files
 from pathlib import Path
 
-REPO_ROOT: Path = Path(__file__).resolve().parent.parent
-MODELS_DIR: Path = REPO_ROOT / "models"
-SCENARIOS_DIR: Path = REPO_ROOT / "scenarios"
-GOLDEN_DIR: Path = REPO_ROOT / "tests" / "golden"
-LOGS_DIR: Path = REPO_ROOT / "logs"
+# A regular (non-namespace, non-zipped) package: its resources are plain files on disk.
+PACKAGE_DIR: Path = Path(str(files("dualarm_sim")))
+MODELS_DIR: Path = PACKAGE_DIR / "models"
+SCENARIOS_DIR: Path = PACKAGE_DIR / "scenarios"
+GOLDEN_DIR: Path = PACKAGE_DIR / "golden"
+LOGS_ENV = "DUALARM_LOGS_DIR"
+
+
+def logs_dir() -> Path:
+    """Root of run and sweep outputs: ``$DUALARM_LOGS_DIR`` if set, else ``./logs`` (the
+    current directory at the time of the call)."""
+    env = os.environ.get(LOGS_ENV)
+    return Path(env) if env else Path.cwd() / "logs"

@@ -62,7 +62,7 @@ def versions() -> dict[str, str]:
 def default_run_dir(scenario_name: str) -> Path:
     """logs/<scenario>/<UTC time>/ (a suffix keeps two runs in the same second apart)."""
     stamp = datetime.now(UTC).strftime("%Y-%m-%dT%H-%M-%SZ")
-    base = paths.LOGS_DIR / scenario_name / stamp
+    base = paths.logs_dir() / scenario_name / stamp
     candidate, n = base, 1
     while candidate.exists():
         candidate, n = base.with_name(f"{stamp}-{n}"), n + 1

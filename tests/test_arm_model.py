@@ -1,4 +1,4 @@
-"""One UR5e-class arm (models/ur5e.xml loaded alone) against Universal Robots' published numbers.
+"""One UR5e-class arm (dualarm_sim/models/ur5e.xml alone) against Universal Robots' numbers.
 
 Sources are the ones cited in the XML's header comment: [UR-DH] (standard DH table, link masses,
 centres of mass), [UR-SPEC] (joint torque limits), [MENAGERIE] (armature 0.1 kg m^2).

@@ -3,7 +3,7 @@
 The "done means" of the check, end to end through the CLI entry point: a gain changed in one
 scenario file makes the check fail with a table naming that scenario and metric, ``--update``
 rewrites the record (printing its diff) and the check passes again; a version mismatch is
-reported as a warning; and the shipped scenarios match tests/golden/ (this is how the README's
+reported as a warning; and the shipped scenarios match dualarm_sim/golden/ (this is how the README's
 ``pytest`` runs ``dualarm check`` in CI).
 """
 
@@ -171,7 +171,7 @@ def test_golden_records_match_shipped_scenarios() -> None:
     """One golden record per shipped scenario, made with the overrides CHECK_OVERRIDES says."""
     shipped = {p.stem for p in SCENARIOS_DIR.glob("*.toml")}
     records = {p.stem for p in GOLDEN_DIR.glob("*.toml")}
-    assert records == shipped, "run `dualarm check --update` (tests/golden/)"
+    assert records == shipped, "run `dualarm check --update` (dualarm_sim/golden/)"
     assert set(CHECK_OVERRIDES) == shipped
     for name in shipped:
         raw = tomllib.loads((GOLDEN_DIR / f"{name}.toml").read_text())
@@ -179,7 +179,7 @@ def test_golden_records_match_shipped_scenarios() -> None:
 
 
 def test_dualarm_check_passes_on_shipped_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
-    """`dualarm check` over every shipped scenario against tests/golden/ exits 0."""
+    """`dualarm check` over every shipped scenario against dualarm_sim/golden/ exits 0."""
     status = main(["check"])
     out = capsys.readouterr().out
     assert status == 0, out

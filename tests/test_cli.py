@@ -212,7 +212,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(
 def test_bad_input_writes_no_default_run_directory(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(paths, "LOGS_DIR", tmp_path / "logs")
+    monkeypatch.setenv(paths.LOGS_ENV, str(tmp_path / "logs"))
     code, _, err = main(capsys, "run", "pp_hold", "--set", 'controller.strategy="nope"', "--quiet")
     assert code == 2 and err.startswith("dualarm: error: controller.strategy: unknown controller")
     assert not (tmp_path / "logs").exists()

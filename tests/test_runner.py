@@ -168,7 +168,7 @@ def test_a_directory_holding_a_run_is_not_reused(tmp_path: Path) -> None:
 
 
 def test_default_run_directory_is_under_logs(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setattr(paths, "LOGS_DIR", tmp_path / "logs")
+    monkeypatch.setenv(paths.LOGS_ENV, str(tmp_path / "logs"))
     a = run(short("pp_hold", "run.duration=0.02"))
     b = run(short("pp_hold", "run.duration=0.02"))
     assert a.run_dir.parent == b.run_dir.parent == tmp_path / "logs" / "pp_hold"

@@ -1,5 +1,6 @@
-"""Every file in scenarios/: loads, runs (shortened), is deterministic, stays finite and writes
-every output file (summary.json, scenario.toml, model.xml, and run.mcap when recording).
+"""Every file in dualarm_sim/scenarios/: loads, runs (shortened), is deterministic, stays
+finite and writes every output file (summary.json, scenario.toml, model.xml, and run.mcap
+when recording).
 
 Runs are shortened to just past the scenario's last scheduled step (target or force step), at
 least SHORT_S, so every part of the scenario's schedule is exercised.

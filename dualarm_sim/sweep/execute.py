@@ -372,7 +372,7 @@ def read_table(sweep_dir: Path) -> tuple[dict[str, Any], list[dict[str, str]]]:
 def default_sweep_dir(scenario_name: str) -> Path:
     """logs/sweeps/<scenario>/<UTC time>/ (a suffix keeps two sweeps in one second apart)."""
     stamp = datetime.now(UTC).strftime("%Y-%m-%dT%H-%M-%SZ")
-    base = paths.LOGS_DIR / "sweeps" / scenario_name / stamp
+    base = paths.logs_dir() / "sweeps" / scenario_name / stamp
     candidate, n = base, 1
     while candidate.exists():
         candidate, n = base.with_name(f"{stamp}-{n}"), n + 1
