@@ -120,7 +120,7 @@ def test_replay_of_a_complete_run_is_a_valid_rrd(tmp_path) -> None:
     replayed = tmp_path / "replayed.rrd"
     done = _replay(out, replayed)
     assert done.returncode == 0, done.stderr
-    assert "replayed 501 steps" in done.stdout
+    assert "replayed 500 physics steps (501 recorded states" in done.stdout
     assert _rrd_ok(replayed)
 
 

@@ -11,7 +11,9 @@ Contents (all timestamps are integer nanoseconds of simulation time, log_time = 
 - attachments ``model.xml`` (MJCF text) and ``model.mjb`` (binary model);
 - metadata ``dualarm_run`` (`RunHeader.metadata` verbatim), ``dualarm_layout`` (run name, topic
   layouts and body names as JSON, so a reader needs nothing else) and, at a clean close,
-  ``dualarm_close`` (status, step count).
+  ``dualarm_close`` (status; ``n_rows``, the per-step messages per topic; ``n_steps`` =
+  n_rows - 1, the physics steps: the runner records the states t_0 .. t_N of N steps, so this
+  agrees with summary.json's ``steps``).
 
 Written with foxglove-sdk's MCAP writer on a private `foxglove.Context` (measured ~0.6 us per
 message against 4 us for the pure-Python `mcap` writer), lz4 chunks, flushed after every block
@@ -153,7 +155,7 @@ class McapSink:
         self.path = Path(path)
         self.overwrite = overwrite
         self.n_steps = 0
-        """Steps written so far."""
+        """Rows (per-step messages per topic) written so far: states, one more than steps."""
         self._writer: foxglove.mcap.MCAPWriter | None = None
         self._channels: list[tuple[str, RowCodec, Callable[[bytes, int], None]]] = []
         self._all_channels: list[foxglove.Channel] = []
@@ -262,7 +264,10 @@ class McapSink:
         """Write the ``dualarm_close`` record and finish the file (summary, footer)."""
         if self._writer is None:
             return
-        self._writer.write_metadata(META_CLOSE, {"status": status, "n_steps": str(self.n_steps)})
+        rows = self.n_steps
+        self._writer.write_metadata(
+            META_CLOSE, {"status": status, "n_rows": str(rows), "n_steps": str(max(rows - 1, 0))}
+        )
         self._writer.close()
         self._writer = None
         for channel in self._all_channels:

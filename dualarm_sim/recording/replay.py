@@ -25,7 +25,8 @@ class ReplayResult:
     """What a replay recovered and wrote.
 
     Attributes:
-        n_steps: physics steps replayed.
+        n_steps: recorded rows replayed: the states t_0 .. t_N, i.e. N + 1 for N physics
+            steps (summary.json's ``steps`` is N).
         sim_time_s: simulation time of the last replayed step [s].
         n_poses: body-pose samples replayed.
         recovered: True if the MCAP was incomplete (killed run) and was read up to its last
@@ -47,7 +48,8 @@ class ReplayResult:
         """One line for a log or the CLI."""
         state = "recovered from an incomplete file" if self.recovered else f"status {self.status}"
         return (
-            f"replayed {self.n_steps} steps ({self.sim_time_s:.3f} s sim time, "
+            f"replayed {max(self.n_steps - 1, 0)} physics steps ({self.n_steps} recorded states, "
+            f"{self.sim_time_s:.3f} s sim time, "
             f"{self.n_poses} poses; {state}) in {self.wall_s:.2f} s"
         )
 
@@ -105,7 +107,8 @@ def replay_to_rerun(
     status = run.status
     if status is None:
         status = (
-            f"incomplete: recovered {run.n_steps} steps ({run.sim_time_s:.3f} s) "
+            f"incomplete: recovered {max(run.n_steps - 1, 0)} physics steps "
+            f"({run.sim_time_s:.3f} s) "
             "from a run that did not close"
         )
     try:

@@ -1,74 +1,400 @@
-"""`make_report`: a static PNG summary of a run, made from its MCAP only (matplotlib, Agg).
+"""`make_report`: a static PNG of a run that a control engineer reads at a glance (Agg).
 
-Panels (each drawn if its fields are recorded): V; dV/dt measured vs predicted; the
-power-balance residual; the sensed force (and internal force); the pose-error norms of both
-arms, split into the first three components (translation, [m]) and the last three
-(orientation, [rad]).
+Made from the run's MCAP and, when it lies beside it, its ``summary.json`` (the verdict and
+the audit statistics are the monitor's, never recomputed here). From the top:
+
+* header: verdict (coloured), ``stability`` and ``audited_fraction`` when the summary has them
+  ("n/a" otherwise), V0 -> V_end, max dV/dt, the audit's relative residual against its
+  tolerance, saturated steps, first violation; the title gives the step count of summary.json
+  (physics steps; the MCAP holds one more row, the initial state).
+* V relative to its final value, ``V - V_end`` [J] (PF's V contains ``-F*^T p_g`` and ends
+  negative; the offset is a label, V itself is not redefined), with the kinetic part.
+* dV/dt measured against the predicted dissipation, plus every booked power term that is not
+  zero throughout [W]; the y range is that of the audited samples (a setpoint jump books
+  thousands of W in one step and is marked instead).
+* the power-balance residual on audited samples only, relative: ``|residual| / rms(scale)``
+  with scale = |dVdt_predicted| + |P_known| + |dKdt| over the audited steps (the reference
+  of the audit's ``audit_residual_rel_rms``), log axis, with the tolerance.
+* sensed force x/y/z and the internal force [N], with the desired force F_d and the analytic
+  steady force F* = kf/(1+kf) F_d (THEORY section 4) for PF; sensed torque [N m]; pose errors.
+
+Vertical markers on every time panel: setpoint jumps (where ``P_setpoint`` != 0), PF force
+steps (from the resolved scenario), the first violation (from the summary).
 """
 
 from __future__ import annotations
 
+import json
+import tomllib
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .mcap_read import RecordedRun, read_run
+
+VERDICT_COLOURS = {
+    "certified": "#2e7d32",
+    "inconclusive": "#607d8b",
+    "indefinite": "#f9a825",
+    "violated": "#ef6c00",
+    "diverged": "#b71c1c",
+}
+BOOKED_TERMS = ("P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling")
+"""Booked power terms drawn in the dV/dt panel (P_setpoint is marked, not drawn)."""
+XYZ_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # x red, y green, z blue (as world axes)
+RESIDUAL_DECADES = 10  # decades of relative residual shown below the top of the panel
+AUDITED_TITLE = "power-balance residual, audited samples only"
+
+
+@dataclass(frozen=True)
+class Marker:
+    """A vertical marker: time [s], legend label, colour, line style."""
+
+    t_s: float
+    label: str
+    colour: str
+    style: str
 
 
 def _has(run: RecordedRun, topic: str, name: str) -> bool:
     return topic in run.header.topics and any(f == name for f, _ in run.header.topics[topic])
 
 
-def make_report(mcap_path: str | Path, png_path: str | Path) -> Path:
-    """Write the report figure of the run in `mcap_path` to `png_path`; returns `png_path`."""
-    run = read_run(mcap_path, recover=True)
+def _fmt(value: Any, spec: str = ".3g", unit: str = "") -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, int | float):
+        return f"{value:{spec}}{unit}"
+    return str(value)
+
+
+def load_summary(mcap_path: Path) -> dict[str, Any] | None:
+    """summary.json beside the MCAP, or None (a killed run has none)."""
+    path = mcap_path.with_name("summary.json")
+    if not path.is_file():
+        return None
+    try:
+        out = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return out if isinstance(out, dict) else None
+
+
+def physics_steps(run: RecordedRun, summary: dict[str, Any] | None) -> int:
+    """Physics steps of the run: summary.json's ``steps``; without a summary, the recorded
+    rows minus the initial state (rows are the states t_0 .. t_N of N steps)."""
+    if summary is not None and isinstance(summary.get("steps"), int):
+        return int(summary["steps"])
+    return max(run.n_steps - 1, 0)
+
+
+def _scenario(run: RecordedRun) -> dict[str, Any]:
+    try:
+        return tomllib.loads(run.header.metadata.get("scenario_toml", ""))
+    except tomllib.TOMLDecodeError:
+        return {}
+
+
+def force_reference(
+    controller: dict[str, Any], model: dict[str, Any], targets: dict[str, Any], t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """PF's desired force F_d(t) and steady force F*(t) = kf/(1+kf) F_d [N] along the load
+    axis, each shape (n,); None if the strategy is not PF. F* is None when kf differs between
+    axes (then F* along the load axis depends on the pose)."""
+    if controller.get("strategy") != "pf":
+        return None
+    if controller.get("force_from_targets"):
+        F0 = float(model.get("ks", np.nan)) * float(targets.get("squeeze", np.nan))
+    else:
+        F0 = float(controller.get("force_desired", np.nan))
+    F_d = np.full(t.shape, F0)
+    for step in sorted(controller.get("force_steps", []), key=lambda s: s["t"]):
+        F_d[t >= float(step["t"])] = float(step["force"])
+    kf = np.atleast_1d(np.asarray(controller.get("kf", np.nan), dtype=float))
+    if not np.all(kf == kf[0]):
+        return F_d, None
+    return F_d, kf[0] / (1.0 + kf[0]) * F_d
+
+
+def markers(run: RecordedRun, summary: dict[str, Any] | None) -> list[Marker]:
+    """Setpoint jumps, PF force steps and the first violation, in time order."""
+    out: list[Marker] = []
     t = run.t_ns * 1e-9
-    panels: list[tuple[str, str, list[tuple[str, np.ndarray]]]] = []
+    if _has(run, "/monitor", "P_setpoint"):
+        for j in np.flatnonzero(run.field("/monitor", "P_setpoint")):
+            out.append(Marker(float(t[j]), "setpoint jump", "#6a1b9a", "--"))
+    controller = _scenario(run).get("controller", {})
+    if controller.get("strategy") == "pf":
+        for step in controller.get("force_steps", []):
+            out.append(Marker(float(step["t"]), "F_d step", "#00838f", ":"))
+    if summary is not None and summary.get("first_violation_s") is not None:
+        out.append(Marker(float(summary["first_violation_s"]), "first violation", "#c62828", "-"))
+    return sorted(out, key=lambda m: m.t_s)
 
-    def series(topic: str, names: list[str]) -> list[tuple[str, np.ndarray]]:
-        return [(n, run.field(topic, n)) for n in names if _has(run, topic, n)]
 
-    panels.append(("V", "[J]", series("/monitor", ["V", "V_kinetic", "V_potential"])))
-    panels.append(
-        ("dV/dt: measured vs predicted", "[W]", series("/monitor", ["dVdt", "dVdt_predicted"]))
-    )
-    panels.append(("power-balance residual", "[W]", series("/monitor", ["residual"])))
-    force: list[tuple[str, np.ndarray]] = []
-    if _has(run, "/control", "sensor_force"):
-        f = run.field("/control", "sensor_force")
-        force += [(f"sensor_force[{i}]", f[:, i]) for i in range(f.shape[1])]
-    force += series("/control", ["internal_force"])
-    panels.append(("sensed force", "[N]", force))
-    errors: list[tuple[str, np.ndarray]] = []
-    for arm in ("leader", "follower"):
-        name = f"pose_error_{arm}"
-        if _has(run, "/control", name):
-            e = run.field("/control", name)
-            e = e[:, None] if e.ndim == 1 else e
-            errors.append((f"{arm} |e[0:3]| [m]", np.linalg.norm(e[:, :3], axis=1)))
-            if e.shape[1] >= 6:
-                errors.append((f"{arm} |e[3:6]| [rad]", np.linalg.norm(e[:, 3:6], axis=1)))
-    panels.append(("pose errors", "[m] / [rad]", errors))
-    panels = [p for p in panels if p[2]]
+def relative_residual(run: RecordedRun) -> tuple[np.ndarray, np.ndarray, float]:
+    """Audited samples' times [s], |residual| / rms(scale) [-] there, and rms(scale) [W].
 
-    fig = Figure(figsize=(11, 2.3 * max(len(panels), 1) + 0.8), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(max(len(panels), 1), 1, sharex=True, squeeze=False)[:, 0]
-    for ax, (title, unit, lines) in zip(axes, panels, strict=False):
-        for label, y in lines:
-            ax.plot(t, y, lw=1.0, label=label)
-        ax.set_title(title, loc="left", fontsize=10)
-        ax.set_ylabel(unit)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8, ncols=min(len(lines), 4))
-    if not panels:
-        axes[0].text(0.5, 0.5, "no monitor/control fields recorded", ha="center")
-    axes[-1].set_xlabel("simulation time [s]")
-    state = "INCOMPLETE (recovered)" if run.recovered else f"status: {run.status}"
-    fig.suptitle(f"{run.header.run_name}: {run.n_steps} steps, {run.sim_time_s:.3f} s, {state}")
+    scale = |dVdt_predicted| + |P_known| + |dKdt| (monitor/verdict.py: the power flows the
+    audit explains); the rms is over the audited samples, as in ``audit_residual_rel_rms``.
+    """
+    audited = run.field("/monitor", "audited") > 0.5
+    res = run.field("/monitor", "residual")
+    audited &= np.isfinite(res)
+    scale = np.zeros(run.n_steps)
+    for name in ("dVdt_predicted", "P_known", "dKdt"):
+        if _has(run, "/monitor", name):
+            scale += np.abs(run.field("/monitor", name))
+    ref = float(np.sqrt(np.mean(scale[audited] ** 2))) if audited.any() else 0.0
+    rel = np.abs(res[audited]) / ref if ref > 0 else np.full(int(audited.sum()), np.nan)
+    return run.t_ns[audited] * 1e-9, rel, ref
+
+
+def header_lines(summary: dict[str, Any] | None) -> tuple[str, str, list[str]]:
+    """Header text: (verdict line, its colour, detail lines)."""
+    if summary is None:
+        return "verdict: n/a (no summary.json beside the MCAP)", "#424242", []
+    verdict = str(summary.get("verdict", "n/a"))
+    stability = summary.get("stability")
+    if isinstance(stability, dict):  # issue 12 may make it a record; show its answer
+        stability = stability.get("answer", stability.get("verdict", json.dumps(stability)))
+    lines = [
+        f"V0 -> V_end: {_fmt(summary.get('V0'))} -> {_fmt(summary.get('V_end'))} J    "
+        f"max dV/dt: {_fmt(summary.get('max_dVdt'))} W    "
+        f"first violation: {_fmt(summary.get('first_violation_s'), '.4g', ' s')}",
+        f"audit residual (rel. rms): {_fmt(summary.get('audit_residual_rel_rms'))} "
+        f"vs tolerance {_fmt(summary.get('audit_tolerance'))}    "
+        f"audited fraction: {_fmt(summary.get('audited_fraction'))}    "
+        f"saturated steps: {_fmt(summary.get('saturated_steps'), 'd')}",
+    ]
+    first = f"verdict: {verdict}    stability: {_fmt(stability)}"
+    return first, VERDICT_COLOURS.get(verdict, "#424242"), lines
+
+
+def _draw_markers(ax: Axes, marks: list[Marker], *, legend: bool) -> None:
+    seen: set[str] = set()
+    for m in marks:
+        label = m.label if legend and m.label not in seen else None
+        seen.add(m.label)
+        ax.axvline(m.t_s, color=m.colour, ls=m.style, lw=1.0, alpha=0.8, label=label)
+
+
+def _ylim_from(ax: Axes, arrays: list[np.ndarray]) -> None:
+    """Fit the y range to these samples (5 % margin), ignoring what else is drawn."""
+    finite = [a[np.isfinite(a)] for a in arrays]
+    finite = [a for a in finite if a.size]
+    if not finite:
+        return
+    lo = min(float(a.min()) for a in finite)
+    hi = max(float(a.max()) for a in finite)
+    pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1e-12) * 0.05
+    ax.set_ylim(lo - pad, hi + pad)
+
+
+def make_report(
+    mcap_path: str | Path, png_path: str | Path, *, summary: dict[str, Any] | None = None
+) -> Path:
+    """Write the report figure of the run in `mcap_path` to `png_path`; returns `png_path`.
+
+    `summary` defaults to the summary.json beside the MCAP (absent: the header says n/a).
+    """
+    mcap_path = Path(mcap_path)
+    run = read_run(mcap_path, recover=True)
+    if summary is None:
+        summary = load_summary(mcap_path)
+    fig = draw_report(run, summary)
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png_path, dpi=110)
+    fig.savefig(png_path, dpi=100)
     return png_path
+
+
+def draw_report(run: RecordedRun, summary: dict[str, Any] | None) -> Figure:
+    """The report figure (not saved); axes carry a title, an x and a y label with units."""
+    t = run.t_ns * 1e-9
+    scenario = _scenario(run)
+    marks = markers(run, summary)
+    drawers = [
+        d
+        for d in (_panel_V, _panel_power, _panel_residual, _panel_force, _panel_torque, _panel_pose)
+        if d(run, None, scenario, summary)
+    ]
+    n = max(len(drawers), 1)
+    fig = Figure(figsize=(12, 2.25 * n + 1.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    head, body = fig.subfigures(2, 1, height_ratios=[1.25, 2.25 * n])
+    axes = body.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+    for k, (ax, draw) in enumerate(zip(axes, drawers, strict=False)):
+        draw(run, ax, scenario, summary)
+        _draw_markers(ax, marks, legend=k == 0)
+        ax.grid(True, alpha=0.3)
+        x_legend = 1.07 if draw is _panel_pose else 1.005  # clear of the right-hand axis
+        ax.legend(loc="upper left", bbox_to_anchor=(x_legend, 1.0), fontsize=8, frameon=False)
+        ax.set_xlabel("")
+    if not drawers:
+        axes[0].text(0.5, 0.5, "no monitor/control fields recorded", ha="center")
+        axes[0].set_ylabel("[-]")
+    axes[-1].set_xlabel("simulation time [s]")
+    if len(t):
+        axes[-1].set_xlim(t[0], t[-1])
+
+    steps = physics_steps(run, summary)
+    state = "INCOMPLETE (recovered from a killed run)" if run.recovered else f"{run.status}"
+    title = (
+        f"{run.header.run_name}: {steps} physics steps, {run.sim_time_s:.3f} s simulated, "
+        f"recording {state}"
+    )
+    first, colour, lines = header_lines(summary)
+    head.suptitle(title, fontsize=11, x=0.01, ha="left")
+    head.text(0.01, 0.55, first, fontsize=15, fontweight="bold", color=colour, va="center")
+    for i, line in enumerate(lines):
+        head.text(0.01, 0.28 - 0.22 * i, line, fontsize=10, va="center", family="monospace")
+    return fig
+
+
+# Each panel function returns whether it has data; with ax=None it only checks.
+
+
+def _panel_V(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    if not _has(run, "/monitor", "V"):
+        return False
+    if ax is None:
+        return True
+    t = run.t_ns * 1e-9
+    V = run.field("/monitor", "V")
+    ax.plot(t, V - V[-1], color="#1f77b4", lw=1.2, label=f"V - V_end (V_end = {V[-1]:.4g} J)")
+    if _has(run, "/monitor", "V_kinetic"):
+        ax.plot(t, run.field("/monitor", "V_kinetic"), color="#ff7f0e", lw=1.0, label="V_kinetic")
+    ax.set_title("Lyapunov function, relative to its final value", loc="left", fontsize=10)
+    ax.set_ylabel("V - V_end [J]")
+    return True
+
+
+def _panel_power(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    if not _has(run, "/monitor", "dVdt"):
+        return False
+    if ax is None:
+        return True
+    t = run.t_ns * 1e-9
+    audited = run.field("/monitor", "audited") > 0.5 if _has(run, "/monitor", "audited") else None
+    shown: list[np.ndarray] = []
+    styles = [("dVdt", "dV/dt measured", "#000000", 1.4, "-")]
+    styles.append(("dVdt_predicted", "predicted dissipation", "#e377c2", 1.2, "--"))
+    term_colours = ("#8c564b", "#17becf", "#bcbd22", "#9467bd", "#ff7f0e")  # none red: markers
+    styles += [(n, n, c, 1.0, "-") for n, c in zip(BOOKED_TERMS, term_colours, strict=True)]
+    zero = []
+    for name, label, colour, lw, ls in styles:
+        if not _has(run, "/monitor", name):
+            continue
+        y = run.field("/monitor", name)
+        if name in BOOKED_TERMS and not np.any(y):
+            zero.append(name)
+            continue
+        ax.plot(t, y, color=colour, lw=lw, ls=ls, label=label)
+        shown.append(y[audited] if audited is not None and audited.any() else y)
+    if zero:
+        ax.plot([], [], " ", label="zero throughout: " + ", ".join(z[2:] for z in zero))
+    _ylim_from(ax, shown)
+    ax.set_title("dV/dt: measured vs predicted + booked terms", loc="left", fontsize=10)
+    ax.set_ylabel("power [W]")
+    return True
+
+
+def _panel_residual(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    if not (_has(run, "/monitor", "residual") and _has(run, "/monitor", "audited")):
+        return False
+    if ax is None:
+        return True
+    t_a, rel, ref = relative_residual(run)
+    ax.semilogy(t_a, rel, ".", ms=1.5, color="#1f77b4", label="|residual| / rms(scale)")
+    tol = summary.get("audit_tolerance") if summary is not None else None
+    if tol is not None:
+        ax.axhline(float(tol), color="#c62828", lw=1.2, label=f"tolerance (rms) {tol:g}")
+    if rel.size and np.isfinite(rel).any():
+        rms = float(np.sqrt(np.nanmean(rel**2)))
+        ax.axhline(rms, color="#1f77b4", lw=1.0, ls="--", label=f"rms {rms:.3g}")
+        # Round-off residuals (1e-25 before a first motion) would stretch the log axis over
+        # 20 decades; the view starts RESIDUAL_DECADES below the larger of tolerance and max.
+        top = max(float(np.nanmax(rel)), float(tol) if tol is not None else 0.0)
+        bottom = top * 10.0**-RESIDUAL_DECADES
+        n_below = int(np.count_nonzero(rel < bottom))
+        if n_below:
+            ax.set_ylim(bottom, top * 3.0)
+            ax.plot([], [], " ", label=f"{n_below} samples below {bottom:.0e} (off scale)")
+    ax.set_title(
+        f"{AUDITED_TITLE} ({rel.size} of {run.n_steps}); rms(scale) = {ref:.3g} W",
+        loc="left",
+        fontsize=10,
+    )
+    ax.set_ylabel("relative residual [-]")
+    return True
+
+
+def _panel_force(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    has_f = _has(run, "/control", "sensor_force")
+    has_i = _has(run, "/control", "internal_force")
+    if not (has_f or has_i):
+        return False
+    if ax is None:
+        return True
+    t = run.t_ns * 1e-9
+    if has_f:
+        f = run.field("/control", "sensor_force")
+        for i, axis in enumerate("xyz"):
+            ax.plot(t, f[:, i], color=XYZ_COLOURS[i], lw=0.9, label=f"F_s {axis}")
+    if has_i:
+        ax.plot(t, run.field("/control", "internal_force"), color="#000000", lw=1.3,
+                label="internal force (along the load)")  # fmt: skip
+    ref = force_reference(sc.get("controller", {}), sc.get("model", {}), sc.get("targets", {}), t)
+    if ref is not None:
+        F_d, F_star = ref
+        ax.plot(t, F_d, color="#00838f", lw=1.2, ls="--", label="F_d desired")
+        if F_star is not None:
+            ax.plot(t, F_star, color="#ff6f00", lw=1.6, ls=":", label="F* = kf/(1+kf) F_d")
+    ax.set_title("sensed force (true spring force, world frame)", loc="left", fontsize=10)
+    ax.set_ylabel("force [N]")
+    return True
+
+
+def _panel_torque(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    if not _has(run, "/control", "sensor_torque"):
+        return False
+    if ax is None:
+        return True
+    t = run.t_ns * 1e-9
+    m = run.field("/control", "sensor_torque")
+    for i, axis in enumerate("xyz"):
+        ax.plot(t, m[:, i], color=XYZ_COLOURS[i], lw=0.9, label=f"M_s {axis}")
+    ax.set_title("sensed torque (world frame)", loc="left", fontsize=10)
+    ax.set_ylabel("torque [N m]")
+    return True
+
+
+def _panel_pose(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    arms = [a for a in ("leader", "follower") if _has(run, "/control", f"pose_error_{a}")]
+    if not arms:
+        return False
+    if ax is None:
+        return True
+    t = run.t_ns * 1e-9
+    rot = ax.twinx()
+    colours = {"leader": "#1f77b4", "follower": "#ff7f0e"}
+    for arm in arms:
+        e = run.field("/control", f"pose_error_{arm}")
+        e = e[:, None] if e.ndim == 1 else e
+        ax.plot(t, np.linalg.norm(e[:, :3], axis=1), color=colours[arm], lw=1.1,
+                label=f"{arm} |position error| [m]")  # fmt: skip
+        if e.shape[1] >= 6:
+            rot.plot(t, np.linalg.norm(e[:, 3:6], axis=1), color=colours[arm], lw=0.9, ls=":",
+                     label=f"{arm} |rotation error| [rad] (right)")  # fmt: skip
+            ax.plot([], [], color=colours[arm], lw=0.9, ls=":",
+                    label=f"{arm} |rotation error| [rad] (right)")  # fmt: skip
+    ax.set_title("tool pose errors", loc="left", fontsize=10)
+    ax.set_ylabel("position error [m]")
+    rot.set_ylabel("rotation error [rad]")
+    return True

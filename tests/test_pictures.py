@@ -1,0 +1,183 @@
+"""The pictures: report.png, the Rerun blueprint, stability maps. Structure, not pixels.
+
+Short real runs (0.3 s or less) are shared per module: a PF force step and a PP setpoint step
+inside the run (both certified), and the realistic sensor (violated within 5 ms).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from dualarm_sim.recording.mcap_read import read_run
+from dualarm_sim.recording.report import (
+    AUDITED_TITLE,
+    draw_report,
+    load_summary,
+    make_report,
+    relative_residual,
+)
+from dualarm_sim.runner import run
+from dualarm_sim.scenario import load_scenario
+from dualarm_sim.sinks import make_recorder
+
+UNIT = re.compile(r"\[[^\]]+\]")  # a unit in brackets: [W], [N m], [-]
+
+
+def _record(root: Path, name: str, *overrides: str) -> Path:
+    out = root / name
+    run(
+        load_scenario(name, list(overrides)),
+        out_dir=out,
+        sinks=lambda setup, d: make_recorder(setup, d, rerun="off"),
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("pictures")
+    return {
+        "pf": _record(
+            root,
+            "pf_force_step",
+            "run.duration=0.3",
+            "controller.force_steps=[{t=0.15,force=20.0}]",
+        ),
+        "pp": _record(
+            root, "pp_step", "run.duration=0.3", "targets.steps=[{t=0.1,offset=[0.0,0.0,0.01]}]"
+        ),
+        "violated": _record(root, "realistic_sensor", "run.duration=0.05"),
+    }
+
+
+def _figure(run_dir: Path) -> Figure:
+    return draw_report(read_run(run_dir / "run.mcap"), load_summary(run_dir / "run.mcap"))
+
+
+def _texts(fig: Figure) -> list[str]:
+    out = [t.get_text() for t in fig.texts]
+    for sub in fig.subfigs:
+        out += [t.get_text() for t in sub.texts]
+        if sub._suptitle is not None:
+            out.append(sub._suptitle.get_text())
+    return out
+
+
+def _axes(fig: Figure) -> list:
+    return [ax for ax in fig.get_axes() if ax.get_visible()]
+
+
+@pytest.mark.parametrize("key", ["pf", "pp", "violated"])
+def test_report_header_carries_the_verdict_and_the_step_count(runs, key) -> None:
+    """The header says the summary's verdict (in its colour), n/a for fields the summary lacks,
+    and summary.json's step count (not the MCAP's rows, one more: the initial state)."""
+    summary = json.loads((runs[key] / "summary.json").read_text())
+    fig = _figure(runs[key])
+    texts = _texts(fig)
+    verdict_line = next(t for t in texts if t.startswith("verdict:"))
+    assert f"verdict: {summary['verdict']}" in verdict_line
+    expected = "n/a" if "stability" not in summary else str(summary["stability"])
+    assert f"stability: {expected}" in verdict_line
+    assert any(f"{summary['steps']} physics steps" in t for t in texts)
+    assert read_run(runs[key] / "run.mcap").n_steps == summary["steps"] + 1
+    assert any("audit residual" in t and "tolerance" in t for t in texts)
+    assert summary["verdict"] == ("violated" if key == "violated" else "certified")
+
+
+def test_report_header_without_a_summary_says_na(runs) -> None:
+    """A killed run has no summary.json: the header says so rather than invent a verdict."""
+    fig = draw_report(read_run(runs["pp"] / "run.mcap"), None)
+    assert any("verdict: n/a" in t for t in _texts(fig))
+    assert any("300 physics steps" in t for t in _texts(fig))  # rows - 1
+
+
+def test_every_report_axis_has_a_title_and_labels_with_units(runs) -> None:
+    fig = _figure(runs["pf"])
+    axes = _axes(fig)
+    assert len(axes) >= 7  # six panels + the pose panel's right-hand axis
+    for ax in axes:
+        assert UNIT.search(ax.get_ylabel()), f"no unit on y label {ax.get_ylabel()!r}"
+    main = [ax for ax in axes if ax.get_title(loc="left")]
+    assert len(main) == 6
+    assert main[-1].get_xlabel() == "simulation time [s]"
+
+
+def test_report_residual_panel_holds_the_audited_samples_only(runs) -> None:
+    """The residual panel's points are exactly |residual| / rms(scale) at audited steps."""
+    rec = read_run(runs["pp"] / "run.mcap")
+    audited = rec.field("/monitor", "audited") > 0.5
+    assert 0 < audited.sum() < rec.n_steps  # the setpoint jump's samples are excluded
+    fig = draw_report(rec, load_summary(runs["pp"] / "run.mcap"))
+    ax = next(a for a in _axes(fig) if a.get_title(loc="left").startswith(AUDITED_TITLE))
+    points = next(line for line in ax.get_lines() if line.get_linestyle() == "None")
+    t_a, rel, ref = relative_residual(rec)
+    np.testing.assert_array_equal(points.get_xdata(), rec.t_ns[audited] * 1e-9)
+    np.testing.assert_array_equal(points.get_xdata(), t_a)
+    np.testing.assert_array_equal(points.get_ydata(), rel)
+    scale = sum(np.abs(rec.field("/monitor", n)) for n in ("dVdt_predicted", "P_known", "dKdt"))[
+        audited
+    ]
+    # Same formula, same float64 operations in another order: equal to 1e-12 relative.
+    np.testing.assert_allclose(
+        points.get_ydata(),
+        np.abs(rec.field("/monitor", "residual")[audited]) / np.sqrt(np.mean(scale**2)),
+        rtol=1e-12,
+    )
+    assert ref == pytest.approx(np.sqrt(np.mean(scale**2)), rel=1e-12)
+    assert ax.get_yscale() == "log"
+    tolerance = json.loads((runs["pp"] / "summary.json").read_text())["audit_tolerance"]
+    assert any(np.all(line.get_ydata() == tolerance) for line in ax.get_lines())
+
+
+def test_report_draws_every_booked_term_the_desired_and_steady_force_and_the_markers(
+    runs,
+) -> None:
+    fig = _figure(runs["violated"])
+    axes = {ax.get_title(loc="left"): ax for ax in _axes(fig) if ax.get_title(loc="left")}
+    power = next(ax for title, ax in axes.items() if title.startswith("dV/dt"))
+    labels = [line.get_label() for line in power.get_lines()]
+    assert "P_sampling" in labels and "dV/dt measured" in labels
+    assert any(label.startswith("zero throughout:") for label in labels)
+    force = next(ax for title, ax in axes.items() if title.startswith("sensed force"))
+    labels = [line.get_label() for line in force.get_lines()]
+    assert {"F_s x", "F_s y", "F_s z", "F_d desired", "F* = kf/(1+kf) F_d"} <= set(labels)
+    F_star = next(line for line in force.get_lines() if line.get_label().startswith("F*"))
+    np.testing.assert_allclose(F_star.get_ydata(), 5.0)  # kf = 1, F_d = 10 N: exact
+    summary = json.loads((runs["violated"] / "summary.json").read_text())
+    first = [line for line in power.get_lines() if line.get_label() == "first violation"]
+    assert first == [] or first[0].get_xdata()[0] == summary["first_violation_s"]
+    V_ax = next(ax for title, ax in axes.items() if title.startswith("Lyapunov"))
+    marker = next(line for line in V_ax.get_lines() if line.get_label() == "first violation")
+    assert marker.get_xdata()[0] == summary["first_violation_s"]
+
+    pf = _figure(runs["pf"])
+    V_ax = next(ax for ax in _axes(pf) if ax.get_title(loc="left").startswith("Lyapunov"))
+    by_label = {line.get_label(): line for line in V_ax.get_lines()}
+    assert by_label["F_d step"].get_xdata()[0] == 0.15
+    assert by_label["setpoint jump"].get_xdata()[0] == pytest.approx(0.15, abs=1e-3)
+    V = read_run(runs["pf"] / "run.mcap").field("/monitor", "V")
+    relative = next(line for label, line in by_label.items() if label.startswith("V - V_end"))
+    np.testing.assert_array_equal(relative.get_ydata(), V - V[-1])  # relative, not redefined
+
+
+def test_make_report_writes_the_png(runs, tmp_path) -> None:
+    png = make_report(runs["pf"] / "run.mcap", tmp_path / "r.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_one_step_count_everywhere(runs) -> None:
+    """summary.json, the MCAP close record and the report title give the same step count."""
+    from mcap.reader import make_reader
+
+    summary = json.loads((runs["pf"] / "summary.json").read_text())
+    with open(runs["pf"] / "run.mcap", "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert int(meta["dualarm_close"]["n_steps"]) == summary["steps"] == 300
+    assert int(meta["dualarm_close"]["n_rows"]) == read_run(runs["pf"] / "run.mcap").n_steps == 301
+    assert any("300 physics steps" in t for t in _texts(_figure(runs["pf"])))
