@@ -596,3 +596,18 @@ def load_scenario(source: str | Path, overrides: Sequence[str] = ()) -> Scenario
 def list_scenarios() -> list[tuple[str, str]]:
     """(name, description) of every shipped scenario, sorted by name."""
     return [(p.stem, load_scenario(p).run.description) for p in _shipped()]
+
+
+def key_unit(key: str) -> str | None:
+    """Unit of a scenario key as its check states it (``"model.ks"`` -> ``"N/m"``), None for a
+    key without one (a choice, a flag, a table) or an unknown key. ``[i]`` suffixes are ignored.
+    """
+    table, _, name = key.partition(".")
+    record = _TABLES.get(table)
+    name = name.split("[", 1)[0]
+    found = [f for f in fields(record) if f.name == name] if record is not None else []
+    if not found:
+        return None
+    check = found[0].metadata["check"]
+    check = check.each if isinstance(check, _Gain3) else check
+    return check.unit if isinstance(check, _Num | _Vec) else None

@@ -286,6 +286,66 @@ def test_rho_panel_and_boundary_with_a_stand_in_linearizer(
     assert path.read_bytes().startswith(PNG_MAGIC)
 
 
+def test_rho_colour_scale_is_logarithmic_and_diverges_at_one() -> None:
+    """rho = 1 maps to the middle; each side is logarithmic over its own range."""
+    from matplotlib.colors import FuncNorm
+
+    norm = maps.LogDivergingNorm(0.99, 100.0)
+    assert isinstance(norm, FuncNorm)
+    u = norm(np.array([0.99, math.sqrt(0.99), 1.0, 10.0, 100.0]))
+    # log10(10) / log10(100) = 1/2 of the upper half: exact up to float rounding (1e-12).
+    np.testing.assert_allclose(u, [0.0, 0.25, 0.5, 0.75, 1.0], atol=1e-12)
+    cmap = maps.rho_cmap()
+    below, above = cmap(norm(0.9999)), cmap(norm(1.0001))
+    assert below[1] > below[0] and above[0] > above[1]  # green just below 1, red-orange above
+
+
+def test_map_structure_units_grid_points_caption(local_sweep: Path) -> None:
+    """Both axes carry the key's unit, every grid point is drawn, the caption names the
+    scenario and the --set overrides, and the rho panel (if any) is log-normalised."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import FuncNorm
+
+    fig = maps.draw_map(local_sweep, "controller.kv", "model.ks")
+    try:
+        panels = [ax for ax in fig.get_axes() if ax.get_title()]
+        for ax in panels:
+            assert ax.get_xlabel() == "controller.kv [N s/m]"
+            assert ax.get_ylabel() == "model.ks [N/m] (log)"
+            dots = [line for line in ax.get_lines() if line.get_label() == "grid point"]
+            assert len(dots) == 1 and len(dots[0].get_xdata()) == 4
+            assert sorted(dots[0].get_xdata()) == [80.0, 80.0, 120.0, 120.0]
+        texts = [t.get_text() for t in fig.texts]
+        assert any("scenario pp_hold" in t and "--set run.duration=0.2" in t for t in texts)
+        assert any("integrator RK4" in t and "duration 0.2 s" in t for t in texts)
+        rho_panels = [ax for ax in panels if "spectral radius" in ax.get_title()]
+        _, rows = read_table(local_sweep)
+        has_rho = any(r["spectral_radius"] for r in rows)
+        assert len(rho_panels) == int(has_rho)
+        for ax in rho_panels:
+            assert isinstance(ax.collections[0].norm, FuncNorm)
+    finally:
+        plt.close(fig)
+
+
+def test_plot_margin_draws_rho_against_the_parameter_with_the_boundary() -> None:
+    ks = np.geomspace(1e5, 1e7, 5)
+    rho = np.array([0.999, 0.9992, 0.9995, 2.0, 40.0])
+    fig = maps.plot_margin(ks, rho, 3.9e6, param="model.ks", log_x=True, caption_text="pp_hold")
+    (ax,) = fig.get_axes()
+    assert (
+        ax.get_xlabel() == "model.ks [N/m] (log)" and ax.get_ylabel() == "spectral radius rho [-]"
+    )
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "function"
+    by_label = {line.get_label(): line for line in ax.get_lines()}
+    assert list(by_label["rho < 1 (stable)"].get_ydata()) == [0.999, 0.9992, 0.9995]
+    assert list(by_label["rho >= 1 (unstable)"].get_ydata()) == [2.0, 40.0]
+    assert by_label["boundary model.ks = 3.9e+06"].get_xdata()[0] == 3.9e6
+    assert list(by_label["rho = 1"].get_ydata()) == [1.0, 1.0]
+    with pytest.raises(ValueError, match="same 1-D shape"):
+        maps.plot_margin(ks, rho[:2], param="model.ks")
+
+
 def test_cli_sweep_writes_table_json_and_maps(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
