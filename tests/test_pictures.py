@@ -181,3 +181,105 @@ def test_one_step_count_everywhere(runs) -> None:
     assert int(meta["dualarm_close"]["n_steps"]) == summary["steps"] == 300
     assert int(meta["dualarm_close"]["n_rows"]) == read_run(runs["pf"] / "run.mcap").n_steps == 301
     assert any("300 physics steps" in t for t in _texts(_figure(runs["pf"])))
+
+
+# -- Rerun layout ----------------------------------------------------------------------------
+
+
+def _blueprint_views(container) -> list:
+    """Every view under a blueprint container, depth first."""
+    import rerun.blueprint as rrb
+
+    out = []
+    for item in container.contents:
+        out += [item] if isinstance(item, rrb.View) else _blueprint_views(item)
+    return out
+
+
+@pytest.fixture(scope="module")
+def pf_header(runs):
+    return read_run(runs["violated"] / "run.mcap").header
+
+
+def test_blueprint_has_tabs_of_named_views_with_units(pf_header) -> None:
+    import rerun.blueprint as rrb
+
+    from dualarm_sim.recording.rerun_blueprint import PLOT_TABS, SCENE_VIEW, build_blueprint
+
+    root = build_blueprint(pf_header).root_container
+    scene, tabs = root.contents
+    assert isinstance(scene, rrb.Spatial3DView) and scene.name == SCENE_VIEW
+    assert isinstance(tabs, rrb.Tabs)
+    assert [t.name for t in tabs.contents] == ["energy", "force", "tracking", "joints", "run"]
+    views = _blueprint_views(tabs)
+    names = [v.name for v in views if isinstance(v, rrb.TimeSeriesView)]
+    assert names == [spec.name for _, specs in PLOT_TABS for spec in specs]  # all present
+    for name in names:
+        assert UNIT.search(name), name
+    power = next(v for v in views if v.name.startswith("power [W]"))
+    contents = str(power.contents)
+    for term in ("dVdt", "dVdt_predicted", "P_sampling", "P_joint_damping", "dVdt_positive"):
+        assert f"monitor/{term}" in contents or f"markers/{term}" in contents, term
+    force = next(v for v in views if v.name.startswith("sensor force [N]"))
+    torque = next(v for v in views if v.name.startswith("sensor torque [N m]"))
+    assert "sensor_torque" not in str(force.contents) and "sensor_force" not in str(torque.contents)
+
+
+def test_every_series_has_a_unit_and_distinct_colours_within_its_view(pf_header) -> None:
+    from dualarm_sim.recording.rerun_blueprint import PLOT_TABS, topic_parts
+
+    parts = {p.entity: p for _, p, _ in topic_parts(pf_header)}
+    for p in parts.values():
+        assert len(p.colors) == len(p.names) and all(UNIT.search(n) for n in p.names), p
+    for _, specs in PLOT_TABS:
+        for spec in specs:
+            colours = [c for e in spec.entities if e in parts for c in parts[e].colors]
+            if len(colours) <= 12:  # joint views: 12 colours for 12 joints
+                assert len(set(colours)) == len(colours), spec.name
+    assert parts["control/pose_error_leader/position"].names[0] == "leader position x [m]"
+    assert parts["control/sensor_torque"].names[2] == "sensor_torque z [N m]"
+    assert parts["control/tau"].names[7] == "tau follower j2 [N m]"
+
+
+def test_rerun_recording_holds_markers_arrow_labels_and_axes(runs, tmp_path) -> None:
+    """The derived series exist in the .rrd: the setpoint-jump markers (PF force step), the
+    residual at audited steps, the force arrow, world axes and the arm labels."""
+    from rerun.chunk import RrdReader
+
+    from dualarm_sim.recording import replay_to_rerun
+
+    def temporal_rows(rrd: Path) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for chunk in RrdReader(rrd).stream():
+            if not chunk.is_static:
+                out[chunk.entity_path] = out.get(chunk.entity_path, 0) + chunk.num_rows
+        return out
+
+    rrd = tmp_path / "pf.rrd"
+    replay_to_rerun(runs["pf"] / "run.mcap", save=rrd, spawn=False)
+    rows = temporal_rows(rrd)
+    paths = {chunk.entity_path for chunk in RrdReader(rrd).stream()}
+    expected = {
+        "/markers/setpoint_jump",
+        "/markers/residual_audited",
+        "/events",
+        "/world/sensor_force",
+        "/world/axes",
+        "/world/leader\\/shoulder_link/label",
+        "/world/follower\\/shoulder_link/label",
+        "/control/pose_error_leader/rotation",
+    }
+    assert expected <= paths, expected - paths
+    assert rows["/markers/setpoint_jump"] == rows["/events"] == 1  # the one F_d step
+    rec = read_run(runs["pf"] / "run.mcap")
+    assert rows["/markers/residual_audited"] == int(np.sum(rec.field("/monitor", "audited")))
+    assert rows["/world/sensor_force"] == rec.tf_t_ns.size  # an arrow at every pose sample
+    violated = tmp_path / "violated.rrd"
+    replay_to_rerun(runs["violated"] / "run.mcap", save=violated, spawn=False)
+    cases = [(rec, rows, 0), (read_run(runs["violated"] / "run.mcap"), temporal_rows(violated), 10)]
+    for recorded, n_rows, least in cases:
+        # a marker at every audited step with dV/dt > 1 nW (certified runs may have a few:
+        # the verdict's tolerance adds a relative term), many in the violated run
+        audited = recorded.field("/monitor", "audited") > 0.5
+        positive = int(np.sum(audited & (recorded.field("/monitor", "dVdt") > 1e-9)))
+        assert n_rows.get("/markers/dVdt_positive", 0) == positive >= least

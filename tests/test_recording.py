@@ -36,6 +36,7 @@ from dualarm_sim.recording.protobuf_schema import (
     message_class_from_schema,
     schema_name_from_topic,
 )
+from dualarm_sim.recording.rerun_blueprint import PLOT_TABS, SCENE_VIEW
 from dualarm_sim.recording.rerun_sink import rerun_cli_path
 
 # The bundled binary itself: `python -m rerun_cli` does not pass the exit code on.
@@ -450,21 +451,33 @@ def test_rerun_live_and_replay_are_readable(live: dict, tmp_path: Path) -> None:
             "/monitor/V",
             "/monitor/dVdt_predicted",
             "/control/sensor_force",
+            "/control/pose_error_leader/position",
+            "/control/pose_error_follower/rotation",
             "/control/tau",
+            "/world/axes",
             "/world/leader\\/link",
             "/world/leader\\/link/leader\\/capsule",
             "/world/load/sensor",
             "/world/static_geoms/floor",
         }
         assert expected <= paths, expected - paths
+        # Every promised view whose fields the synthetic header has: no `audited` field (no
+        # residual-on-audited-steps view), no qvel (no joint-speed view).
+        promised = {spec.name for _, specs in PLOT_TABS for spec in specs}
+        missing = ("markers/residual_audited", "control/qvel")
+        absent = {
+            spec.name
+            for _, specs in PLOT_TABS
+            for spec in specs
+            if any(e in spec.entities for e in missing)
+        }
+        assert absent and absent < promised
         assert _view_names(rrd) == {
-            "scene",
-            "V",
-            "dV/dt measured vs predicted",
-            "power-balance residual",
-            "sensor force / torque, internal force",
-            "pose errors",
-            "joint torques",
+            SCENE_VIEW,
+            *(promised - absent),
+            "run metadata",
+            "run status",
+            "events",
         }
 
 

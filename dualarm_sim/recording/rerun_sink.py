@@ -3,7 +3,12 @@
 - 3D: every drawable geom of the model (`geometry.scene_geoms`) logged once, static, under its
   body's entity; the body entities are moved by `Transform3D` series at the pose rate.
 - Plots: every per-step field as `Scalars` on its own entity (``monitor/V``,
-  ``control/sensor_force``), sent with one `send_columns` call per entity per chunk.
+  ``control/sensor_force``; 6-wide fields of two units as two entities,
+  `rerun_blueprint.field_parts`), sent with one `send_columns` call per entity per chunk;
+  series names with units and explicit colours logged once (static `SeriesLines`).
+- Derived from the same rows, per chunk: markers at setpoint jumps (V) and at audited steps
+  with dV/dt > `POSITIVE_DVDT_W`, an ``events`` text log, and the sensed force as an arrow at
+  the follower's sensor at every pose sample (a pose sample's time is a step's time).
 - Timeline ``sim_time``: a duration timeline of simulation time.
 - The blueprint of `rerun_blueprint.build_blueprint`.
 
@@ -37,13 +42,25 @@ import rerun as rr
 from .geometry import WORLD_FRAME, GeomShape, load_model, rotate, scene_geoms, xyzw_from_wxyz
 from .header import Block, RunHeader
 from .rerun_blueprint import (
+    ARM_LABEL_HEIGHT_M,
+    ARM_LABELS,
+    AUDITED_RESIDUAL,
+    AXES_ENTITY,
+    EVENTS_ENTITY,
+    FORCE_ARROW_ENTITY,
+    FORCE_ARROW_M_PER_N,
+    POSITIVE_DVDT_W,
+    POSITIVE_MARKERS,
+    SENSOR_BODY,
+    SETPOINT_MARKERS,
     STATIC_GEOMS_ENTITY,
     TIMELINE,
+    WORLD_AXES_M,
     WORLD_ENTITY,
+    XYZ_COLOURS,
     body_entity,
     build_blueprint,
-    field_entity,
-    series_names,
+    topic_parts,
 )
 
 _STOP = object()
@@ -85,6 +102,19 @@ def _concat(blocks: list[Block], header: RunHeader) -> Block:
         tf_t_ns=np.concatenate([b.tf_t_ns for b in blocks]),
         tf_pose=np.concatenate([b.tf_pose for b in blocks]),
     )
+
+
+def _timestep(header: RunHeader) -> float | None:
+    """model.timestep [s] from the resolved scenario in the metadata (P_setpoint * h is the
+    jump of V at a setpoint step), None if absent."""
+    import tomllib
+
+    try:
+        model = tomllib.loads(header.metadata.get("scenario_toml", "")).get("model", {})
+    except tomllib.TOMLDecodeError:
+        return None
+    h = model.get("timestep")
+    return float(h) if isinstance(h, int | float) else None
 
 
 def rerun_cli_path() -> Path:
@@ -222,13 +252,17 @@ class RerunSink:
                 recording=rec, default_blueprint=blueprint, executable_path=str(rerun_cli_path())
             )
         self._rec = rec
-        self._log_static(header)
-        self._fields = [
-            (topic, field_entity(topic, name), sl)
-            for topic in header.topics
-            for name, sl in header.field_slices(topic).items()
-        ]
+        self._fields = [(topic, part.entity, sl) for topic, part, sl in topic_parts(header)]
         self._bodies = [body_entity(b) for b in header.body_names]
+        self._columns = {  # (topic, field) -> column slice, for the derived markers and arrow
+            (topic, name): sl for topic in header.topics
+            for name, sl in header.field_slices(topic).items()
+        }  # fmt: skip
+        self._timestep = _timestep(header)  # [s], None if the metadata does not say
+        self._sensor_body = (
+            header.body_names.index(SENSOR_BODY) if SENSOR_BODY in header.body_names else None
+        )
+        self._log_static(header)
         self._pending: list[Block] = []  # worker-owned: blocks not yet sent in full
         self._worker = threading.Thread(target=self._run, name="RerunSink", daemon=True)
         self._worker.start()
@@ -343,13 +377,53 @@ class RerunSink:
             static=True,
         )
         rec.log(WORLD_ENTITY, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for topic, layout in header.topics.items():
-            for name, width in layout:
+        for _, part, _ in topic_parts(header):
+            rec.log(
+                part.entity,
+                rr.SeriesLines(names=list(part.names), colors=list(part.colors)),
+                static=True,
+            )
+        rec.log(
+            SETPOINT_MARKERS,
+            rr.SeriesPoints(names=["setpoint jump: V after [J]"], colors=[(200, 120, 255)],
+                            markers=["diamond"], marker_sizes=[6.0]),
+            static=True,
+        )  # fmt: skip
+        rec.log(
+            POSITIVE_MARKERS,
+            rr.SeriesPoints(names=[f"dV/dt > {POSITIVE_DVDT_W:g} W, audited [W]"],
+                            colors=[(255, 60, 60)], markers=["cross"], marker_sizes=[4.0]),
+            static=True,
+        )  # fmt: skip
+        rec.log(
+            AUDITED_RESIDUAL,
+            rr.SeriesPoints(names=["residual, audited steps [W]"], colors=[(255, 221, 87)],
+                            markers=["circle"], marker_sizes=[1.5]),
+            static=True,
+        )  # fmt: skip
+        rec.log(
+            AXES_ENTITY,
+            rr.Arrows3D(vectors=np.eye(3) * WORLD_AXES_M, colors=list(XYZ_COLOURS),
+                        labels=["x", "y", "z"], show_labels=True),
+            static=True,
+        )  # fmt: skip
+        for label, body, colour in ARM_LABELS:
+            if body in header.body_names:
                 rec.log(
-                    field_entity(topic, name),
-                    rr.SeriesLines(names=series_names(name, width)),
+                    f"{body_entity(body)}/label",
+                    rr.Points3D([[0.0, 0.0, ARM_LABEL_HEIGHT_M]], radii=[0.02], colors=[colour],
+                                labels=[label], show_labels=True),
                     static=True,
-                )
+                )  # fmt: skip
+        if self._sensor_body is not None and ("/control", "sensor_force") in self._columns:
+            rec.log(
+                FORCE_ARROW_ENTITY,
+                rr.Arrows3D.from_fields(
+                    labels=[f"F_s (sensed force, {FORCE_ARROW_M_PER_N * 100:g} cm per N)"],
+                    show_labels=True, colors=[(255, 221, 87)], radii=[0.004],
+                ),
+                static=True,
+            )  # fmt: skip
         seen: set[str] = set()
         for shape in scene_geoms(load_model(header), header.body_names):
             archetype = geom_archetype(shape)
@@ -362,6 +436,69 @@ class RerunSink:
             seen.add(entity)
             rec.log(entity, archetype, static=True)
 
+    def _column(self, block: Block, topic: str, name: str) -> np.ndarray | None:
+        sl = self._columns.get((topic, name))
+        return None if sl is None else block.topics[topic][:, sl]
+
+    def _send_markers(self, block: Block) -> None:
+        """Setpoint jumps (V after the jump, an event line) and positive audited dV/dt."""
+        rec = self._rec
+        assert rec is not None
+        P_set = self._column(block, "/monitor", "P_setpoint")
+        V = self._column(block, "/monitor", "V")
+        if P_set is not None and V is not None:
+            idx = np.flatnonzero(P_set[:, 0])
+            if idx.size:
+                time = [rr.TimeColumn(TIMELINE, duration=block.t_ns[idx].astype("timedelta64[ns]"))]
+                rec.send_columns(SETPOINT_MARKERS, indexes=time,
+                                 columns=rr.Scalars.columns(scalars=V[idx, 0]))  # fmt: skip
+                h = self._timestep
+                text = [
+                    f"setpoint step: V jumps by {P_set[i, 0] * h:+.6g} J" if h else "setpoint step"
+                    for i in idx
+                ]
+                level = ["INFO"] * len(idx)
+                rec.send_columns(
+                    EVENTS_ENTITY, indexes=time, columns=rr.TextLog.columns(text=text, level=level)
+                )
+        dVdt = self._column(block, "/monitor", "dVdt")
+        audited = self._column(block, "/monitor", "audited")
+        residual = self._column(block, "/monitor", "residual")
+        if residual is not None and audited is not None:
+            idx = np.flatnonzero(audited[:, 0] > 0.5)
+            if idx.size:
+                time = [rr.TimeColumn(TIMELINE, duration=block.t_ns[idx].astype("timedelta64[ns]"))]
+                rec.send_columns(AUDITED_RESIDUAL, indexes=time,
+                                 columns=rr.Scalars.columns(scalars=residual[idx, 0]))  # fmt: skip
+        if dVdt is not None and audited is not None:
+            idx = np.flatnonzero((audited[:, 0] > 0.5) & (dVdt[:, 0] > POSITIVE_DVDT_W))
+            if idx.size:
+                time = [rr.TimeColumn(TIMELINE, duration=block.t_ns[idx].astype("timedelta64[ns]"))]
+                rec.send_columns(POSITIVE_MARKERS, indexes=time,
+                                 columns=rr.Scalars.columns(scalars=dVdt[idx, 0]))  # fmt: skip
+
+    def _send_force_arrow(self, block: Block) -> None:
+        """The sensed force F_s at the sensor body, at every pose sample that is a step."""
+        rec = self._rec
+        assert rec is not None
+        F = self._column(block, "/control", "sensor_force")
+        if F is None or self._sensor_body is None or not (len(block.tf_t_ns) and block.n_steps):
+            return
+        k = np.searchsorted(block.t_ns, block.tf_t_ns)
+        ok = k < block.n_steps
+        ok[ok] = block.t_ns[k[ok]] == block.tf_t_ns[ok]
+        if not ok.any():
+            return
+        time = [rr.TimeColumn(TIMELINE, duration=block.tf_t_ns[ok].astype("timedelta64[ns]"))]
+        rec.send_columns(
+            FORCE_ARROW_ENTITY,
+            indexes=time,
+            columns=rr.Arrows3D.columns(
+                vectors=np.ascontiguousarray(F[k[ok]] * FORCE_ARROW_M_PER_N),
+                origins=np.ascontiguousarray(block.tf_pose[ok, self._sensor_body, 0:3]),
+            ),
+        )
+
     def _send(self, block: Block) -> None:
         rec = self._rec
         assert rec is not None
@@ -370,6 +507,8 @@ class RerunSink:
             for topic, entity, sl in self._fields:
                 values = np.ascontiguousarray(block.topics[topic][:, sl])
                 rec.send_columns(entity, indexes=time, columns=rr.Scalars.columns(scalars=values))
+            self._send_markers(block)
+            self._send_force_arrow(block)
         if len(block.tf_t_ns):
             time = [rr.TimeColumn(TIMELINE, duration=block.tf_t_ns.astype("timedelta64[ns]"))]
             quat = xyzw_from_wxyz(block.tf_pose[:, :, 3:7])
