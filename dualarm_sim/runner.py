@@ -24,7 +24,7 @@ import numpy as np
 import dualarm_sim
 from dualarm_sim import paths
 from dualarm_sim.build import RunSetup, setup_run
-from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.execution import SampledStepper, control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.monitor.verdict import Verdict, decide
@@ -47,6 +47,7 @@ CONTROL_FIELDS: tuple[tuple[str, int], ...] = (
     ("qvel", 12),
     ("tau", 12),
     ("saturated", 12),
+    ("sensor_wrench_seen", 6),  # the wrench the law acted on (sampled: after the sensor chain)
 )
 
 
@@ -79,8 +80,15 @@ class RunResult:
     setup: RunSetup
 
 
-def control_rows(setup: RunSetup, monitor: EnergyMonitor, rows: range) -> np.ndarray:
-    """/control rows of the given states, fields in CONTROL_FIELDS order, (n, 85)."""
+def control_rows(
+    setup: RunSetup, monitor: EnergyMonitor, rows: range, seen: np.ndarray | None = None
+) -> np.ndarray:
+    """/control rows of the given states, fields in CONTROL_FIELDS order, (n, 91).
+
+    ``seen`` (n_states, 6) [N, N m]: per state, the wrench the law's output in force was
+    computed from (sampled mode: the sensor chain's output at the latest sample); None means
+    the law sees the true F_s at every state (continuous mode).
+    """
     sl = slice(rows.start, rows.stop)
     sp = setup.controller.references.gather(monitor.segment[sl])
     p, R = monitor.p[sl], monitor.R[sl]
@@ -102,6 +110,7 @@ def control_rows(setup: RunSetup, monitor: EnergyMonitor, rows: range) -> np.nda
             monitor.qvel[sl],
             monitor.tau[sl],
             monitor.saturated_joint[sl].astype(float),
+            F_s if seen is None else seen[sl],
         ],
         axis=1,
     )
@@ -163,6 +172,8 @@ def run(
     )  # fmt: skip
     recorder = sinks(setup, run_dir) if sinks is not None else None
     h = float(model.opt.timestep)
+    # Sampled mode: the wrench each held output was computed from, per state (NaN: none yet).
+    seen = np.full((setup.n_steps + 1, 6), np.nan) if sampled else None
 
     def observe(k: int) -> None:
         monitor.observe(data, k)
@@ -175,7 +186,7 @@ def run(
         if recorder is not None and len(rows):
             topics = {
                 "/monitor": monitor.monitor_rows(rows),
-                "/control": control_rows(setup, monitor, rows),
+                "/control": control_rows(setup, monitor, rows, seen),
             }
             for i, j in enumerate(rows):
                 recorder.append(round(j * h * 1e9), {t: v[i] for t, v in topics.items()})
@@ -192,6 +203,8 @@ def run(
             for k in range(setup.n_steps):
                 setup.controller.set_time(k * h)
                 stepper.step(model, data, k)
+                if seen is not None and isinstance(stepper, SampledStepper):
+                    seen[k] = stepper.seen  # state k's held sample (taken in step k if due)
                 steps = k + 1
                 reason = divergence(data)
                 if reason is not None:
@@ -206,6 +219,8 @@ def run(
         status = "interrupted"
         wall = time.perf_counter() - t0
     finally:
+        if seen is not None and steps:
+            seen[steps] = seen[steps - 1]  # the last state still holds the last sample
         monitor.finish()
         emit()
         if recorder is not None:
@@ -221,7 +236,7 @@ def run(
         integrator=scenario.model.integrator,
         diverged=status == "diverged",
     )
-    summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall)
+    summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall, seen)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if progress is not None:
         progress(steps, setup.n_steps)
@@ -247,10 +262,11 @@ def _summary(
     diverged_at: float | None,
     steps: int,
     wall: float,
+    seen: np.ndarray | None,
 ) -> dict[str, Any]:
     sc = setup.scenario
     k = monitor.n_observed - 1
-    row = control_rows(setup, monitor, range(k, k + 1))[0]
+    row = control_rows(setup, monitor, range(k, k + 1), seen)[0]
     saturated_steps = int(np.count_nonzero(monitor.saturated[1 : k + 1]))
     offsets, o = {}, 0
     for name, width in CONTROL_FIELDS:

@@ -283,3 +283,40 @@ def test_rerun_recording_holds_markers_arrow_labels_and_axes(runs, tmp_path) -> 
         audited = recorded.field("/monitor", "audited") > 0.5
         positive = int(np.sum(audited & (recorded.field("/monitor", "dVdt") > 1e-9)))
         assert n_rows.get("/markers/dVdt_positive", 0) == positive >= least
+
+
+# -- the wrench the law saw ------------------------------------------------------------------
+
+
+def test_sensor_wrench_seen_is_what_the_sensor_chain_gave_the_law(runs) -> None:
+    """realistic_sensor (noise, 150 Hz filter, 1 ms delay; 4 physics steps per control
+    period): /control.sensor_wrench_seen is held over each period and equals the sensor chain
+    run again on the true wrench at the sample states; it is not the true wrench."""
+    from dualarm_sim.build import setup_run
+    from dualarm_sim.controllers.sensing import SensorPipeline
+
+    rec = read_run(runs["violated"] / "run.mcap")
+    seen = rec.field("/control", "sensor_wrench_seen")
+    true = np.hstack(
+        [rec.field("/control", "sensor_force"), rec.field("/control", "sensor_torque")]
+    )
+    setup = setup_run(load_scenario("realistic_sensor", ["run.duration=0.05"]))
+    period = setup.stepper.period_steps
+    assert period == 4 and setup.stepper.sensor is not None
+    samples = np.arange(0, rec.n_steps - 1, period)  # states where the law sampled
+    held = np.repeat(samples, period)[: rec.n_steps - 1]
+    np.testing.assert_array_equal(seen[:-1], seen[held])  # zero-order hold between samples
+    np.testing.assert_array_equal(seen[-1], seen[-2])  # the last state holds the last sample
+    chain = SensorPipeline(setup.stepper.sensor.params)
+    expected = np.array([chain(true[k]) for k in samples])
+    # The law measures F_s itself (controllers/base.py), the MCAP has the monitor's own
+    # measurement of the same state: equal to round-off (1e-9 N on ~10 N).
+    np.testing.assert_allclose(seen[samples], expected, rtol=0, atol=1e-9)
+    assert np.max(np.abs(seen[samples] - true[samples])[:, :3]) > 0.1  # 0.2 N noise
+
+
+def test_sensor_wrench_seen_is_the_true_wrench_in_continuous_mode(runs) -> None:
+    rec = read_run(runs["pf"] / "run.mcap")
+    seen = rec.field("/control", "sensor_wrench_seen")
+    np.testing.assert_array_equal(seen[:, :3], rec.field("/control", "sensor_force"))
+    np.testing.assert_array_equal(seen[:, 3:], rec.field("/control", "sensor_torque"))

@@ -79,6 +79,9 @@ class SampledStepper:
         self.period_steps = period_steps
         self.delay_steps = delay_steps
         self.sensor = sensor
+        self.seen = np.full(6, np.nan)
+        """The wrench (6,) [N, N m] the law saw at the latest sample (after the sensor chain),
+        NaN before the first; for recording only."""
         self._queue: deque[tuple[int, np.ndarray]] = deque()
         self._split = None
 
@@ -88,7 +91,8 @@ class SampledStepper:
                 self._queue.clear()
                 if self.sensor is not None:
                     self.sensor.reset()
-            tau = self.controller.evaluate(model, data, sensor=self.sensor).tau
+            out = self.controller.evaluate(model, data, sensor=self.sensor)
+            tau, self.seen = out.tau, out.state.F_s.copy()
             if k == 0:
                 self.controller.write(data, tau)  # primed history for t < delay
             self._queue.append((k + self.delay_steps, tau))

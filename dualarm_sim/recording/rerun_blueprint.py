@@ -150,7 +150,9 @@ def field_parts(field: str, width: int, *, index: int = 0) -> tuple[SeriesPart, 
         out = []
         for k, (part, unit) in enumerate(SPLIT_FIELDS[field]):
             colors = PALE_XYZ_COLOURS if seen or field.endswith("_follower") else XYZ_COLOURS
-            label = f"seen {part}" if seen else f"{field.removeprefix('pose_error_')} {part}"
+            label = (
+                f"seen by the law {part}" if seen else f"{field.removeprefix('pose_error_')} {part}"
+            )
             out.append(SeriesPart(f"{field}/{part}", slice(3 * k, 3 * k + 3),
                                   _vector_names(label, 3, unit), colors))  # fmt: skip
         return tuple(out)

@@ -420,7 +420,7 @@ class RerunSink:
                 FORCE_ARROW_ENTITY,
                 rr.Arrows3D.from_fields(
                     labels=[f"F_s (sensed force, {FORCE_ARROW_M_PER_N * 100:g} cm per N)"],
-                    show_labels=True, colors=[(255, 221, 87)], radii=[0.004],
+                    show_labels=True, colors=[(255, 235, 0)], radii=[0.008],
                 ),
                 static=True,
             )  # fmt: skip
