@@ -183,7 +183,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """Draw report.png (V, dV/dt vs predicted, residual, force, pose errors) from the MCAP."""
+    """Draw report.png (verdict header, V, dV/dt with the booked terms, audited residual,
+    force, torque, pose errors) from the MCAP and the summary.json beside it."""
     from dualarm_sim.recording.report import make_report
 
     mcap = _mcap_path(args.run)

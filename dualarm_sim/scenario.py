@@ -23,7 +23,7 @@ import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, ClassVar, NoReturn
+from typing import Any, ClassVar, NoReturn, cast
 
 import tomli_w
 
@@ -605,7 +605,7 @@ def key_unit(key: str) -> str | None:
     table, _, name = key.partition(".")
     record = _TABLES.get(table)
     name = name.split("[", 1)[0]
-    found = [f for f in fields(record) if f.name == name] if record is not None else []
+    found = [f for f in fields(cast(Any, record)) if f.name == name] if record is not None else []
     if not found:
         return None
     check = found[0].metadata["check"]

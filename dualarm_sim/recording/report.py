@@ -15,7 +15,8 @@ the audit statistics are the monitor's, never recomputed here). From the top:
 * the power-balance residual on audited samples only, relative: ``|residual| / rms(scale)``
   with scale = |dVdt_predicted| + |P_known| + |dKdt| over the audited steps (the reference
   of the audit's ``audit_residual_rel_rms``), log axis, with the tolerance.
-* sensed force x/y/z and the internal force [N], with the desired force F_d and the analytic
+* sensed force x/y/z (and, pale, what the law saw when that differs: sampling, sensor chain)
+  and the internal force [N], with the desired force F_d and the analytic
   steady force F* = kf/(1+kf) F_d (THEORY section 4) for PF; sensed torque [N m]; pose errors.
 
 Vertical markers on every time panel: setpoint jumps (where ``P_setpoint`` != 0), PF force
@@ -227,7 +228,8 @@ def draw_report(run: RecordedRun, summary: dict[str, Any] | None) -> Figure:
     n = max(len(drawers), 1)
     fig = Figure(figsize=(12, 2.25 * n + 1.6), layout="constrained")
     FigureCanvasAgg(fig)
-    head, body = fig.subfigures(2, 1, height_ratios=[1.25, 2.25 * n])
+    subfigs: Any = fig.subfigures(2, 1, height_ratios=[1.25, 2.25 * n])  # an array of two
+    head, body = subfigs
     axes = body.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
     for k, (ax, draw) in enumerate(zip(axes, drawers, strict=False)):
         draw(run, ax, scenario, summary)
@@ -347,6 +349,12 @@ def _panel_force(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | No
         f = run.field("/control", "sensor_force")
         for i, axis in enumerate("xyz"):
             ax.plot(t, f[:, i], color=XYZ_COLOURS[i], lw=0.9, label=f"F_s {axis}")
+    if has_f and _has(run, "/control", "sensor_wrench_seen"):
+        seen = run.field("/control", "sensor_wrench_seen")[:, :3]
+        if not np.array_equal(seen, f):  # a sensor chain or sampling: draw what the law saw
+            for i, axis in enumerate("xyz"):
+                ax.plot(t, seen[:, i], color=XYZ_COLOURS[i], lw=0.6, alpha=0.45,
+                        label=f"seen by the law {axis}")  # fmt: skip
     if has_i:
         ax.plot(t, run.field("/control", "internal_force"), color="#000000", lw=1.3,
                 label="internal force (along the load)")  # fmt: skip
@@ -356,7 +364,7 @@ def _panel_force(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | No
         ax.plot(t, F_d, color="#00838f", lw=1.2, ls="--", label="F_d desired")
         if F_star is not None:
             ax.plot(t, F_star, color="#ff6f00", lw=1.6, ls=":", label="F* = kf/(1+kf) F_d")
-    ax.set_title("sensed force (true spring force, world frame)", loc="left", fontsize=10)
+    ax.set_title("sensed force (true spring force F_s, world frame)", loc="left", fontsize=10)
     ax.set_ylabel("force [N]")
     return True
 

@@ -146,19 +146,20 @@ def field_parts(field: str, width: int, *, index: int = 0) -> tuple[SeriesPart, 
     `index` (the field's position in its topic) picks a fallback colour for unknown fields.
     """
     seen = field == "sensor_wrench_seen"
+    colors: tuple[Rgb, ...]
     if field in SPLIT_FIELDS and width == 6:
         out = []
-        for k, (part, unit) in enumerate(SPLIT_FIELDS[field]):
+        for k, (part, part_unit) in enumerate(SPLIT_FIELDS[field]):
             colors = PALE_XYZ_COLOURS if seen or field.endswith("_follower") else XYZ_COLOURS
             label = (
                 f"seen by the law {part}" if seen else f"{field.removeprefix('pose_error_')} {part}"
             )
             out.append(SeriesPart(f"{field}/{part}", slice(3 * k, 3 * k + 3),
-                                  _vector_names(label, 3, unit), colors))  # fmt: skip
+                                  _vector_names(label, 3, part_unit), colors))  # fmt: skip
         return tuple(out)
     unit = UNITS.get(field)
     if width == 3:
-        colors: tuple[Rgb, ...] = XYZ_COLOURS
+        colors = XYZ_COLOURS
     elif width == 12:
         colors = JOINT_COLOURS
     elif width == 1:

@@ -364,7 +364,7 @@ def draw_map(sweep_dir: Path, x: str, y: str | None = None, *, reduce: str = "wo
             ax_y.style(panel, "y")
         else:
             panel.set_yticks([])
-    handles = [
+    handles: list[Any] = [
         Patch(facecolor=VERDICT_COLOURS[v], label=f"{v} ({shown[v]})")
         for v in VERDICT_SEVERITY
         if shown.get(v)
