@@ -271,6 +271,14 @@ def test_rerun_recording_holds_markers_arrow_labels_and_axes(runs, tmp_path) -> 
     }
     assert expected <= paths, expected - paths
     assert rows["/markers/setpoint_jump"] == rows["/events"] == 1  # the one F_d step
+    V_end = [
+        value
+        for chunk in RrdReader(rrd).stream()
+        if chunk.entity_path == "/markers/V_end" and not chunk.is_static
+        for (value,) in chunk.to_record_batch().column("Scalars:scalars").to_pylist()
+    ]
+    V = read_run(runs["pf"] / "run.mcap").field("/monitor", "V")
+    assert V_end == [V[-1], V[-1]] and V[-1] < 0  # PF's V ends negative: a reference line
     rec = read_run(runs["pf"] / "run.mcap")
     assert rows["/markers/residual_audited"] == int(np.sum(rec.field("/monitor", "audited")))
     assert rows["/world/sensor_force"] == rec.tf_t_ns.size  # an arrow at every pose sample

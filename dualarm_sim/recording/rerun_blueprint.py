@@ -9,7 +9,9 @@ hierarchy); geom ``g`` of that body -> ``world/leader\\/base/g``; geoms fixed in
 ``world/static_geoms/<geom>``. Derived, for looking at: ``markers/setpoint_jump`` (V just after
 a setpoint step), ``markers/dVdt_positive`` (audited steps with dV/dt > `POSITIVE_DVDT_W`),
 ``markers/residual_audited`` (the residual at audited steps only: the samples the audit
-judges; the excluded ones, e.g. at setpoint jumps, would set the scale),
+judges; the excluded ones, e.g. at setpoint jumps, would set the scale), ``markers/V_end``
+(V's final value as a line across the run, sent at the end: the value V settles to; PF's V
+ends negative and is not redefined),
 ``events`` (a text log of setpoint steps), ``world/axes``, ``world/sensor_force`` (arrow).
 
 The blueprint: the 3D scene (framed on the arms) beside tabs of large plots: energy (V,
@@ -37,6 +39,7 @@ FORCE_ARROW_ENTITY = f"{WORLD_ENTITY}/sensor_force"
 SETPOINT_MARKERS = "markers/setpoint_jump"
 POSITIVE_MARKERS = "markers/dVdt_positive"
 AUDITED_RESIDUAL = "markers/residual_audited"
+V_END = "markers/V_end"
 EVENTS_ENTITY = "events"
 TIMELINE = "sim_time"
 """Duration timeline of simulation time."""
@@ -202,8 +205,9 @@ PLOT_TABS: tuple[tuple[str, tuple[PlotSpec, ...]], ...] = (
     (
         "energy",
         (
-            PlotSpec("V [J] (diamonds: setpoint jumps)",
-                     ("monitor/V", "monitor/V_kinetic", "monitor/V_potential", SETPOINT_MARKERS)),
+            PlotSpec("V [J] (grey: its final value; diamonds: setpoint jumps)",
+                     ("monitor/V", "monitor/V_kinetic", "monitor/V_potential", V_END,
+                      SETPOINT_MARKERS)),
             PlotSpec("power [W]: dV/dt measured vs predicted + booked terms "
                      f"(crosses: audited dV/dt > {POSITIVE_DVDT_W:g} W)",
                      ("monitor/dVdt", "monitor/dVdt_predicted",
@@ -244,6 +248,7 @@ LEGEND_MAX_SERIES = 9  # more series than this: legend hidden (names show on hov
 
 DERIVED_FROM: dict[str, tuple[str, ...]] = {
     SETPOINT_MARKERS: ("V", "P_setpoint"),
+    V_END: ("V",),
     POSITIVE_MARKERS: ("dVdt", "audited"),
     AUDITED_RESIDUAL: ("residual", "audited"),
 }

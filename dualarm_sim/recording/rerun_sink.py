@@ -55,6 +55,7 @@ from .rerun_blueprint import (
     SETPOINT_MARKERS,
     STATIC_GEOMS_ENTITY,
     TIMELINE,
+    V_END,
     WORLD_AXES_M,
     WORLD_ENTITY,
     XYZ_COLOURS,
@@ -262,6 +263,8 @@ class RerunSink:
         self._sensor_body = (
             header.body_names.index(SENSOR_BODY) if SENSOR_BODY in header.body_names else None
         )
+        self._t_first: int | None = None  # [ns] first step (worker-owned, as below)
+        self._V_end: tuple[int, float] | None = None  # ([ns], [J]) the last step's V so far
         self._log_static(header)
         self._pending: list[Block] = []  # worker-owned: blocks not yet sent in full
         self._worker = threading.Thread(target=self._run, name="RerunSink", daemon=True)
@@ -349,6 +352,8 @@ class RerunSink:
             start = stop
         if final and n == 0 and len(merged.tf_t_ns):
             self._send(merged)  # poses without steps
+        if final:
+            self._send_V_end()
         elif not final:
             lo = merged.t_ns[start - 1] if start else -(2**63)
             keep = merged.tf_t_ns > lo
@@ -395,6 +400,11 @@ class RerunSink:
                             colors=[(255, 60, 60)], markers=["cross"], marker_sizes=[4.0]),
             static=True,
         )  # fmt: skip
+        rec.log(
+            V_END,
+            rr.SeriesLines(names=["V_end: V at the end of the run [J]"], colors=[(160, 160, 160)]),
+            static=True,
+        )
         rec.log(
             AUDITED_RESIDUAL,
             rr.SeriesPoints(names=["residual, audited steps [W]"], colors=[(255, 221, 87)],
@@ -446,6 +456,9 @@ class RerunSink:
         assert rec is not None
         P_set = self._column(block, "/monitor", "P_setpoint")
         V = self._column(block, "/monitor", "V")
+        if V is not None:  # for the V_end line: O(1) memory, whatever the run length
+            self._t_first = int(block.t_ns[0]) if self._t_first is None else self._t_first
+            self._V_end = (int(block.t_ns[-1]), float(V[-1, 0]))
         if P_set is not None and V is not None:
             idx = np.flatnonzero(P_set[:, 0])
             if idx.size:
@@ -476,6 +489,18 @@ class RerunSink:
                 time = [rr.TimeColumn(TIMELINE, duration=block.t_ns[idx].astype("timedelta64[ns]"))]
                 rec.send_columns(POSITIVE_MARKERS, indexes=time,
                                  columns=rr.Scalars.columns(scalars=dVdt[idx, 0]))  # fmt: skip
+
+    def _send_V_end(self) -> None:
+        """V's final value as a flat line over the run: the reference V settles to (PF's V
+        ends negative; V itself is not redefined). Two points, sent once at the end."""
+        rec = self._rec
+        assert rec is not None
+        if self._V_end is None or self._t_first is None:
+            return
+        t = np.array([self._t_first, self._V_end[0]], np.int64)
+        time = [rr.TimeColumn(TIMELINE, duration=t.astype("timedelta64[ns]"))]
+        values = np.full(2, self._V_end[1])
+        rec.send_columns(V_END, indexes=time, columns=rr.Scalars.columns(scalars=values))
 
     def _send_force_arrow(self, block: Block) -> None:
         """The sensed force F_s at the sensor body, at every pose sample that is a step."""
