@@ -328,3 +328,14 @@ def test_sensor_wrench_seen_is_the_true_wrench_in_continuous_mode(runs) -> None:
     seen = rec.field("/control", "sensor_wrench_seen")
     np.testing.assert_array_equal(seen[:, :3], rec.field("/control", "sensor_force"))
     np.testing.assert_array_equal(seen[:, 3:], rec.field("/control", "sensor_torque"))
+
+
+def test_report_header_shows_stability_and_audited_fraction_when_the_summary_has_them(
+    runs,
+) -> None:
+    """Issue 12 adds these summary fields; the header draws whatever the summary says."""
+    summary = json.loads((runs["pp"] / "summary.json").read_text())
+    summary.update(stability="stable (test value)", audited_fraction=0.987654)
+    texts = _texts(draw_report(read_run(runs["pp"] / "run.mcap"), summary))
+    assert any("stability: stable (test value)" in t for t in texts)
+    assert any("audited fraction: 0.988" in t for t in texts)
