@@ -271,6 +271,14 @@ def test_rerun_recording_holds_markers_arrow_labels_and_axes(runs, tmp_path) -> 
     }
     assert expected <= paths, expected - paths
     assert rows["/markers/setpoint_jump"] == rows["/events"] == 1  # the one F_d step
+    V_end = [
+        value
+        for chunk in RrdReader(rrd).stream()
+        if chunk.entity_path == "/markers/V_end" and not chunk.is_static
+        for (value,) in chunk.to_record_batch().column("Scalars:scalars").to_pylist()
+    ]
+    V = read_run(runs["pf"] / "run.mcap").field("/monitor", "V")
+    assert V_end == [V[-1], V[-1]] and V[-1] < 0  # PF's V ends negative: a reference line
     rec = read_run(runs["pf"] / "run.mcap")
     assert rows["/markers/residual_audited"] == int(np.sum(rec.field("/monitor", "audited")))
     assert rows["/world/sensor_force"] == rec.tf_t_ns.size  # an arrow at every pose sample
@@ -320,3 +328,14 @@ def test_sensor_wrench_seen_is_the_true_wrench_in_continuous_mode(runs) -> None:
     seen = rec.field("/control", "sensor_wrench_seen")
     np.testing.assert_array_equal(seen[:, :3], rec.field("/control", "sensor_force"))
     np.testing.assert_array_equal(seen[:, 3:], rec.field("/control", "sensor_torque"))
+
+
+def test_report_header_shows_stability_and_audited_fraction_when_the_summary_has_them(
+    runs,
+) -> None:
+    """Issue 12 adds these summary fields; the header draws whatever the summary says."""
+    summary = json.loads((runs["pp"] / "summary.json").read_text())
+    summary.update(stability="stable (test value)", audited_fraction=0.987654)
+    texts = _texts(draw_report(read_run(runs["pp"] / "run.mcap"), summary))
+    assert any("stability: stable (test value)" in t for t in texts)
+    assert any("audited fraction: 0.988" in t for t in texts)

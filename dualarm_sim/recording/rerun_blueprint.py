@@ -9,7 +9,9 @@ hierarchy); geom ``g`` of that body -> ``world/leader\\/base/g``; geoms fixed in
 ``world/static_geoms/<geom>``. Derived, for looking at: ``markers/setpoint_jump`` (V just after
 a setpoint step), ``markers/dVdt_positive`` (audited steps with dV/dt > `POSITIVE_DVDT_W`),
 ``markers/residual_audited`` (the residual at audited steps only: the samples the audit
-judges; the excluded ones, e.g. at setpoint jumps, would set the scale),
+judges; the excluded ones, e.g. at setpoint jumps, would set the scale), ``markers/V_end``
+(V's final value as a line across the run, sent at the end: the value V settles to; PF's V
+ends negative and is not redefined),
 ``events`` (a text log of setpoint steps), ``world/axes``, ``world/sensor_force`` (arrow).
 
 The blueprint: the 3D scene (framed on the arms) beside tabs of large plots: energy (V,
@@ -37,6 +39,7 @@ FORCE_ARROW_ENTITY = f"{WORLD_ENTITY}/sensor_force"
 SETPOINT_MARKERS = "markers/setpoint_jump"
 POSITIVE_MARKERS = "markers/dVdt_positive"
 AUDITED_RESIDUAL = "markers/residual_audited"
+V_END = "markers/V_end"
 EVENTS_ENTITY = "events"
 TIMELINE = "sim_time"
 """Duration timeline of simulation time."""
@@ -146,19 +149,20 @@ def field_parts(field: str, width: int, *, index: int = 0) -> tuple[SeriesPart, 
     `index` (the field's position in its topic) picks a fallback colour for unknown fields.
     """
     seen = field == "sensor_wrench_seen"
+    colors: tuple[Rgb, ...]
     if field in SPLIT_FIELDS and width == 6:
         out = []
-        for k, (part, unit) in enumerate(SPLIT_FIELDS[field]):
+        for k, (part, part_unit) in enumerate(SPLIT_FIELDS[field]):
             colors = PALE_XYZ_COLOURS if seen or field.endswith("_follower") else XYZ_COLOURS
             label = (
                 f"seen by the law {part}" if seen else f"{field.removeprefix('pose_error_')} {part}"
             )
             out.append(SeriesPart(f"{field}/{part}", slice(3 * k, 3 * k + 3),
-                                  _vector_names(label, 3, unit), colors))  # fmt: skip
+                                  _vector_names(label, 3, part_unit), colors))  # fmt: skip
         return tuple(out)
     unit = UNITS.get(field)
     if width == 3:
-        colors: tuple[Rgb, ...] = XYZ_COLOURS
+        colors = XYZ_COLOURS
     elif width == 12:
         colors = JOINT_COLOURS
     elif width == 1:
@@ -201,8 +205,9 @@ PLOT_TABS: tuple[tuple[str, tuple[PlotSpec, ...]], ...] = (
     (
         "energy",
         (
-            PlotSpec("V [J] (diamonds: setpoint jumps)",
-                     ("monitor/V", "monitor/V_kinetic", "monitor/V_potential", SETPOINT_MARKERS)),
+            PlotSpec("V [J] (grey: its final value; diamonds: setpoint jumps)",
+                     ("monitor/V", "monitor/V_kinetic", "monitor/V_potential", V_END,
+                      SETPOINT_MARKERS)),
             PlotSpec("power [W]: dV/dt measured vs predicted + booked terms "
                      f"(crosses: audited dV/dt > {POSITIVE_DVDT_W:g} W)",
                      ("monitor/dVdt", "monitor/dVdt_predicted",
@@ -243,6 +248,7 @@ LEGEND_MAX_SERIES = 9  # more series than this: legend hidden (names show on hov
 
 DERIVED_FROM: dict[str, tuple[str, ...]] = {
     SETPOINT_MARKERS: ("V", "P_setpoint"),
+    V_END: ("V",),
     POSITIVE_MARKERS: ("dVdt", "audited"),
     AUDITED_RESIDUAL: ("residual", "audited"),
 }
