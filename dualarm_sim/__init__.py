@@ -5,11 +5,24 @@ The flow a newcomer should follow is scenario -> model -> in-step law -> monitor
 named handles), `controllers/` (laws that run inside the physics step), `monitor/` (the
 Lyapunov function and the power-balance audit), `recording/` (MCAP and Rerun sinks), and
 `runner.py`, the one place that steps the physics.
+
+The public API (`api.py`): `run` (one scenario, results in memory, files only when sinks are
+asked for), `load_scenario`, `Scenario`, `DualArmError` (base of every refusal) and
+`ScenarioError`. Environments: `dualarm_sim.suite.load` (dm_control) and `dualarm_sim.gym`
+(Gymnasium, ``gymnasium.make("dualarm_sim/DualArm-v0")``).
 """
 
-from importlib.metadata import PackageNotFoundError, version
+from dualarm_sim.api import RunResult, run
+from dualarm_sim.errors import DualArmError
+from dualarm_sim.scenario import Scenario, ScenarioError, load_scenario
+from dualarm_sim.version import __version__
 
-try:
-    __version__ = version("dualarm-sim")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
+__all__ = [
+    "DualArmError",
+    "RunResult",
+    "Scenario",
+    "ScenarioError",
+    "__version__",
+    "load_scenario",
+    "run",
+]

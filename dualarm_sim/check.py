@@ -2,9 +2,10 @@
 
     dualarm check [SCENARIO ...] [--golden DIR] [--update] [--set key.path=value ...] [--all]
 
-Each scenario (all shipped ones by default; names or .toml paths) is run through
-`runner.run` into a temporary directory with no sinks, and the metrics of its summary are
-compared with ``<golden>/<scenario>.toml`` (default ``dualarm_sim/golden/``, package data)
+Each scenario (all shipped ones by default; names or .toml paths) is run in memory
+(`dualarm_sim.run`, no sinks, nothing written), and the metrics of its summary are
+compared with ``<golden>/<scenario>.toml`` (default: ``dualarm_sim/golden/``, package data,
+for a shipped scenario; ``<the file's directory>/golden/`` for a scenario file)
 under the tolerances of `TOLERANCES`, the one table that says how each metric may move and
 why. The result is a table (scenario, metric, golden, now, tolerance, pass/FAIL); the exit
 status is 1 when any metric is outside its tolerance (a verdict or status change always is),
@@ -29,7 +30,6 @@ from __future__ import annotations
 import argparse
 import difflib
 import math
-import tempfile
 import time
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dualarm_sim import paths
+import dualarm_sim.paths as paths
 from dualarm_sim.scenario import Scenario, ScenarioError, load_scenario
 
 GOLDEN_FORMAT = 1
@@ -252,13 +252,16 @@ def _toml_key(k: str) -> str:
     return k if k.replace("_", "").isalnum() else f'"{k}"'
 
 
-def golden_text(name: str, overrides: Sequence[str], summary: Mapping[str, Any]) -> str:
-    """The golden record of one run: header, overrides, versions, then one metric per line."""
+def golden_text(
+    name: str, overrides: Sequence[str], summary: Mapping[str, Any], command: str | None = None
+) -> str:
+    """The golden record of one run: header, overrides, versions, then one metric per line.
+    ``command``: the command that regenerates it (default ``dualarm check NAME --update``)."""
     lines = [
         f"# Golden record of `dualarm check` for scenario {name!r}: the summary metrics of a",
         "# run with the overrides below. Tolerances and their reasons: TOLERANCES in",
         "# dualarm_sim/check.py. Regenerate after a deliberate change with",
-        f"#   dualarm check {name} --update",
+        f"#   {command or f'dualarm check {name} --update'}",
         f"format = {GOLDEN_FORMAT}",
         f"scenario = {_toml_value(name)}",
         f"overrides = {_toml_value(list(overrides))}",
@@ -354,10 +357,9 @@ def compare(name: str, golden: Mapping[str, Any], summary: Mapping[str, Any]) ->
 
 
 def _run_summary(scenario: Scenario) -> dict[str, Any]:
-    from dualarm_sim.runner import run
+    from dualarm_sim.api import run
 
-    with tempfile.TemporaryDirectory(prefix="dualarm-check-") as tmp:
-        return run(scenario, out_dir=Path(tmp)).summary
+    return run(scenario).summary  # in memory: no sinks, nothing written
 
 
 def _version_warnings(name: str, golden: Golden, summary: Mapping[str, Any]) -> list[str]:
@@ -374,7 +376,8 @@ def _version_warnings(name: str, golden: Golden, summary: Mapping[str, Any]) -> 
 
 
 def _sources(scenarios: Sequence[str]) -> list[tuple[str, str | Path]]:
-    sources: list[str | Path] = list(scenarios) or sorted(paths.SCENARIOS_DIR.glob("*.toml"))
+    shipped = [p.stem for p in sorted(paths.SCENARIOS_DIR.glob("*.toml"))]
+    sources: list[str | Path] = list(scenarios) or list(shipped)
     named = []
     seen: dict[str, str] = {}
     for src in sources:
@@ -388,8 +391,40 @@ def _sources(scenarios: Sequence[str]) -> list[tuple[str, str | Path]]:
     return named
 
 
+def is_shipped(source: str | Path) -> bool:
+    """Whether ``source`` names a shipped scenario (not a path to a scenario file)."""
+    text = str(source)
+    return not (isinstance(source, Path) or text.endswith(".toml") or "/" in text or "\\" in text)
+
+
+def default_golden_dir(source: str | Path) -> Path:
+    """Where a scenario's golden record lives without ``--golden``: the package's records for
+    a shipped scenario, ``<the file's directory>/golden/`` for a scenario file (never the
+    installed package)."""
+    return paths.GOLDEN_DIR if is_shipped(source) else Path(source).parent / "golden"
+
+
+def check_command(
+    source: str | Path, golden: Path | None, *, update: bool = False, sets: Sequence[str] = ()
+) -> str:
+    """The ``dualarm check`` command line for one scenario, as the user can type it."""
+    import shlex
+
+    argv = ["dualarm", "check", str(source)]
+    if golden is not None:
+        argv += ["--golden", str(golden)]
+    argv += [x for s in sets for x in ("--set", s)]
+    if update:
+        argv.append("--update")
+    return " ".join(shlex.quote(a) for a in argv)
+
+
 def check_scenario(
-    name: str, source: str | Path, golden_dir: Path, extra: Sequence[str]
+    name: str,
+    source: str | Path,
+    golden_dir: Path,
+    extra: Sequence[str],
+    hint_golden: Path | None = None,
 ) -> ScenarioResult:
     """Run one scenario as its golden record says and compare."""
     result = ScenarioResult(name)
@@ -400,10 +435,13 @@ def check_scenario(
     summary = _run_summary(scenario)
     result.seconds, result.steps = time.perf_counter() - t0, int(summary.get("steps", 0))
     if golden is None:
-        result.warnings.append(f"{name}: no golden record at {golden_dir / (name + '.toml')}")
+        result.warnings.append(
+            f"{name}: no golden record at {golden_dir / (name + '.toml')}; create it with: "
+            f"{check_command(source, hint_golden, update=True, sets=extra)}"
+        )
         result.rows.append(
             Row(name, "(golden record)", "(missing)", summary.get("verdict"), "", False,
-                f"run: dualarm check {name} --update")
+                f"run: {check_command(source, hint_golden, update=True, sets=extra)}")
         )  # fmt: skip
         return result
     result.warnings += _version_warnings(name, golden, summary)
@@ -436,7 +474,11 @@ def check_scenario(
 
 
 def update_scenario(
-    name: str, source: str | Path, golden_dir: Path, extra: Sequence[str]
+    name: str,
+    source: str | Path,
+    golden_dir: Path,
+    extra: Sequence[str],
+    hint_golden: Path | None = None,
 ) -> tuple[Path, str, str]:
     """Run one scenario with CHECK_OVERRIDES + extra and rewrite its golden record.
 
@@ -445,7 +487,8 @@ def update_scenario(
     summary = _run_summary(load_scenario(source, overrides))
     path = golden_dir / f"{name}.toml"
     old = path.read_text(encoding="utf-8") if path.is_file() else ""
-    new = golden_text(name, overrides, summary)
+    command = None if is_shipped(source) else check_command(source, hint_golden, update=True)
+    new = golden_text(name, overrides, summary, command)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(new, encoding="utf-8")
     return path, old, new
@@ -504,21 +547,27 @@ def _table(results: Iterable[ScenarioResult], show_all: bool) -> Any:
 
 def run_check(
     scenarios: Sequence[str],
-    golden_dir: Path,
+    golden_dir: Path | None = None,
     *,
     update: bool = False,
     overrides: Sequence[str] = (),
     show_all: bool = False,
     console: Any = None,
 ) -> int:
-    """The ``dualarm check`` command: 0 if everything passes (or after --update), 1 if not."""
+    """The ``dualarm check`` command: 0 if everything passes (or after --update), 1 if not.
+
+    ``golden_dir`` None: each scenario's `default_golden_dir`."""
     out = console if console is not None else _console()
     sources = _sources(scenarios)
+
+    def golden_of(src: str | Path) -> Path:
+        return golden_dir if golden_dir is not None else default_golden_dir(src)
+
     for name, src in sources:  # refuse bad input before running anything
         load_scenario(src, [*CHECK_OVERRIDES.get(name, ()), *overrides])
     if update:
         for name, src in sources:
-            path, old, new = update_scenario(name, src, golden_dir, overrides)
+            path, old, new = update_scenario(name, src, golden_of(src), overrides, golden_dir)
             shown = _relative(path)
             diff = "".join(
                 difflib.unified_diff(
@@ -537,12 +586,14 @@ def run_check(
                     style = "green" if line.startswith("+") else "red" if line[:1] == "-" else ""
                     out.print(Text(line, style=style))
         return 0
+    from rich.markup import escape
+
     results = []
     for name, src in sources:
-        results.append(check_scenario(name, src, golden_dir, overrides))
+        results.append(check_scenario(name, src, golden_of(src), overrides, golden_dir))
     for res in results:
         for warning in res.warnings:
-            out.print(f"[yellow]warning:[/] {warning}")
+            out.print(f"[yellow]warning:[/] {escape(warning)}", soft_wrap=True)  # one line
     out.print(_table(results, show_all))
     failed = [r for res in results for r in res.rows if not r.ok]
     bad = sorted({r.scenario for r in failed})
@@ -551,20 +602,32 @@ def run_check(
     n = sum(len(r.rows) for r in results)
     summary = f"{len(results)} scenarios, {n} metrics, {steps} steps in {seconds:.1f} s: "
     if failed:
+        by_name = dict(sources)
+        dirs = sorted({str(golden_of(by_name[name])) for name in bad})
+        srcs = [str(by_name[name]) for name in bad]
+        redo = " ".join(["dualarm", "check", *map(_quote, srcs)])
+        redo += f" --golden {_quote(str(golden_dir))}" if golden_dir is not None else ""
         out.print(
             f"[bold red]dualarm check: FAILED[/] {summary}{len(failed)} metrics outside "
-            f"tolerance in {', '.join(bad)} (golden records: {golden_dir}; after a deliberate "
-            "change run `dualarm check --update`)"
+            f"tolerance in {', '.join(bad)} (golden records: {escape(', '.join(dirs))}; after a "
+            f"deliberate change run `{escape(redo)} --update`)",
+            soft_wrap=True,  # one line: the command stays whole, copyable as printed
         )
         return 1
     out.print(f"[green]dualarm check: passed[/] {summary}all within tolerance")
     return 0
 
 
+def _quote(text: str) -> str:
+    import shlex
+
+    return shlex.quote(text)
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     return run_check(
         args.scenarios,
-        Path(args.golden) if args.golden else paths.GOLDEN_DIR,
+        Path(args.golden) if args.golden else None,
         update=args.update,
         overrides=args.set,
         show_all=args.all,
@@ -584,7 +647,11 @@ def add_check_parser(sub: Any) -> argparse.ArgumentParser:
         "scenarios", nargs="*", metavar="SCENARIO",
         help="shipped names or .toml paths (default: every shipped scenario)",
     )  # fmt: skip
-    p.add_argument("--golden", metavar="DIR", help=f"golden records (default {paths.GOLDEN_DIR})")
+    p.add_argument(
+        "--golden", metavar="DIR",
+        help="golden records (default: the package's for shipped scenarios, "
+        "<the file's directory>/golden/ for a scenario file)",
+    )  # fmt: skip
     p.add_argument(
         "--update", action="store_true",
         help="rewrite the golden records from the current runs and print the diff",

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from dualarm_sim.errors import DualArmError
 from dualarm_sim.scenario import DEFAULT_SCENARIO, ScenarioError, list_scenarios, load_scenario
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -115,7 +116,9 @@ def _make_sinks(args: argparse.Namespace) -> Callable[..., Any] | None:
     from dualarm_sim.sinks import make_recorder
 
     def sinks(setup: Any, run_dir: Path) -> Any:
-        return make_recorder(setup, run_dir, rerun=args.rerun, mcap=not args.no_mcap)
+        # --no-mcap overrides record.mcap only when given; --rerun likewise (None = scenario's)
+        mcap = False if args.no_mcap else None
+        return make_recorder(setup, run_dir, rerun=args.rerun, mcap=mcap)
 
     return sinks
 
@@ -127,6 +130,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     from dualarm_sim.runner import run
 
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO, args.set)
+    spawn = (args.rerun or scenario.record.rerun) == "spawn"
+    if spawn:
+        _need_display("--rerun spawn" if args.rerun else 'record.rerun = "spawn"')
+    if args.out:
+        from dualarm_sim.runner import check_run_dir
+
+        check_run_dir(Path(args.out))  # refused before the model is built
     out = _console()
     columns = (
         TextColumn(scenario.name),
@@ -156,8 +166,24 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_INTERRUPTED if result.summary["status"] == "interrupted" else EXIT_OK
 
 
+def _need_display(what: str) -> None:
+    """Refuse (field "--rerun") a live viewer where none can open: Linux without a display."""
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise DualArmError(
+            "--rerun",
+            f"{what}: no display here (DISPLAY and WAYLAND_DISPLAY are unset), a viewer cannot "
+            "open; use --rerun save and open run.rrd elsewhere (rerun run.rrd)",
+        )
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first 8 bytes of every MCAP file (MCAP spec)
+
+
 def _mcap_path(target: str) -> Path:
-    """RUN_DIR or a .mcap path -> the .mcap path; ScenarioError-style one-line refusal."""
+    """RUN_DIR or a .mcap path -> the .mcap path; one-line refusal (field "RUN") if there is
+    none, or if the file is empty or not an MCAP file."""
     path = Path(target)
     if path.is_dir():
         path = path / "run.mcap"
@@ -165,6 +191,12 @@ def _mcap_path(target: str) -> Path:
         raise ScenarioError(
             "RUN", f"{target}: no run.mcap there (give a run directory or a .mcap file)"
         )
+    with path.open("rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if not head:
+        raise DualArmError("RUN", f"{path}: empty file (the run wrote nothing to it)")
+    if head != MCAP_MAGIC:
+        raise DualArmError("RUN", f"{path}: not an MCAP file (no MCAP magic at its start)")
     return path
 
 
@@ -173,6 +205,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from dualarm_sim.recording.replay import replay_to_rerun
 
     mcap = _mcap_path(args.run)
+    if args.spawn:
+        _need_display("--spawn")
     if not args.spawn and args.save is None:
         args.save = str(mcap.with_name(mcap.stem + "_replay.rrd"))
     result = replay_to_rerun(mcap, save=Path(args.save) if args.save else None, spawn=args.spawn)
@@ -219,7 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="Rerun: save run.rrd, spawn a viewer, or off (default: the scenario record.rerun)",
     )
-    p_run.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
+    p_run.add_argument(
+        "--no-mcap", action="store_true",
+        help="do not write run.mcap (default: the scenario's record.mcap)",
+    )  # fmt: skip
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
     p_run.set_defaults(func=cmd_run)
 
@@ -260,7 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ScenarioError as err:
+    except DualArmError as err:  # every refusal: one line, exit 2
         print(f"dualarm: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

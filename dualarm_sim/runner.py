@@ -21,15 +21,15 @@ from typing import Any
 import mujoco
 import numpy as np
 
-import dualarm_sim
-from dualarm_sim import paths
+import dualarm_sim.paths as paths
 from dualarm_sim.build import RunSetup, setup_run
 from dualarm_sim.controllers.execution import control_callback
-from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor
+from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor, MonitorSeries
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.monitor.verdict import Verdict, decide
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.scenario import Scenario, ScenarioError, scenario_to_toml
+from dualarm_sim.version import __version__
 
 # Files a run directory may hold; a directory holding any of them is not reused.
 RUN_FILES = ("summary.json", "scenario.toml", "model.xml", "run.mcap", "run.rrd")
@@ -53,7 +53,7 @@ CONTROL_FIELDS: tuple[tuple[str, int], ...] = (
 def versions() -> dict[str, str]:
     """Versions every output records: physics results depend on MuJoCo's."""
     return {
-        "dualarm_sim_version": dualarm_sim.__version__,
+        "dualarm_sim_version": __version__,
         "mujoco_version": mujoco.__version__,
         "numpy_version": np.__version__,
     }
@@ -71,12 +71,15 @@ def default_run_dir(scenario_name: str) -> Path:
 
 @dataclass
 class RunResult:
-    """What a run produced: summary.json's content, its directory, the monitor."""
+    """What a run produced: summary.json's content, its directory (None when the run wrote
+    no files), the monitor, its series (one row per physics step) and the verdict."""
 
     summary: dict[str, Any]
-    run_dir: Path
+    run_dir: Path | None
     monitor: EnergyMonitor
     setup: RunSetup
+    series: MonitorSeries
+    verdict: Verdict
 
 
 def control_rows(setup: RunSetup, monitor: EnergyMonitor, rows: range) -> np.ndarray:
@@ -127,28 +130,30 @@ def run(
     scenario: Scenario,
     *,
     out_dir: Path | None = None,
-    sinks: Callable[[RunSetup, Path], Any] | None = None,
+    sinks: Callable[[RunSetup, Path | None], Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    write_files: bool = True,
 ) -> RunResult:
     """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
 
     ``sinks(setup, run_dir)`` returns a recorder (with ``append``, ``pose_due``,
     ``append_pose``, ``close``) or None; ``progress(step, n_steps)`` is called every 100 steps.
+    ``write_files=False``: no run directory (``run_dir`` is None, ``out_dir`` must be None),
+    nothing is written but what ``sinks`` write; the result is in memory.
     Raises ScenarioError before anything is written if the scenario cannot run or ``out_dir``
-    already holds a run.
+    already holds a run, is a file or lies under one.
     """
+    if not write_files and out_dir is not None:
+        raise ValueError("runner.run: out_dir given with write_files=False")
     setup = setup_run(scenario)
     scene, model, data = setup.scene, setup.scene.model, setup.data
-    run_dir = default_run_dir(scenario.name) if out_dir is None else Path(out_dir)
-    held = [name for name in RUN_FILES if (run_dir / name).exists()]
-    if held:
-        raise ScenarioError(
-            "--out",
-            f"--out {run_dir}: already holds a run ({', '.join(held)}); choose a new directory",
-        )
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "scenario.toml").write_text(scenario_to_toml(scenario))
-    (run_dir / "model.xml").write_text(scene.xml)
+    run_dir: Path | None = None
+    if write_files:
+        run_dir = default_run_dir(scenario.name) if out_dir is None else Path(out_dir)
+        check_run_dir(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "scenario.toml").write_text(scenario_to_toml(scenario))
+        (run_dir / "model.xml").write_text(scene.xml)
     form = LyapunovForm(
         strategy=setup.controller.lyapunov,
         gains=setup.controller.gains,
@@ -222,10 +227,26 @@ def run(
         diverged=status == "diverged",
     )
     summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if run_dir is not None:
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if progress is not None:
         progress(steps, setup.n_steps)
-    return RunResult(summary=summary, run_dir=run_dir, monitor=monitor, setup=setup)
+    return RunResult(summary, run_dir, monitor, setup, series, verdict)
+
+
+def check_run_dir(run_dir: Path) -> None:
+    """Refuse (ScenarioError "--out") a run directory that already holds a run, is a file,
+    or lies under a file; nothing is created."""
+    for parent in (run_dir, *run_dir.parents):
+        if parent.exists() and not parent.is_dir():
+            where = "is a file" if parent == run_dir else f"lies under a file ({parent})"
+            raise ScenarioError("--out", f"--out {run_dir}: {where}; give a directory")
+    held = [name for name in RUN_FILES if (run_dir / name).exists()]
+    if held:
+        raise ScenarioError(
+            "--out",
+            f"--out {run_dir}: already holds a run ({', '.join(held)}); choose a new directory",
+        )
 
 
 def _body_poses(data: mujoco.MjData) -> np.ndarray:

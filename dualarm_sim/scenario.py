@@ -27,6 +27,7 @@ from typing import Any, ClassVar, NoReturn
 
 import tomli_w
 
+from dualarm_sim.errors import DualArmError
 from dualarm_sim.paths import SCENARIOS_DIR
 
 __all__ = [
@@ -52,15 +53,16 @@ __all__ = [
 
 DEFAULT_SCENARIO = "pp_hold"
 _REL_TOL = 1e-9  # relative tolerance of the "integer multiple of model.timestep" checks
+# Most physics steps one run may take (run.duration / model.timestep), checked before anything
+# is allocated or written: the energy monitor keeps ~2.8 kB per step in memory today (its
+# series, for the verdict), so the bound is ~2.8 GB, and ~200 s of wall time at 200 us/step.
+MAX_STEPS = 1_000_000
+_SHOW_CHARS = 80  # a value longer than this is cut in error messages (one line, readable)
 
 
-class ScenarioError(ValueError):
+class ScenarioError(DualArmError, ValueError):
     """A scenario that cannot run. `field` is the dotted key path ("model.ks") or "" when the
     problem is not one key (a TOML syntax error); `str(err)` is a one-line message."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(message)
-        self.field = field
 
 
 # ---------------------------------------------------------------------------- value checks
@@ -69,15 +71,25 @@ Check = Callable[[Any, str], Any]
 
 
 def _show(v: Any) -> str:
-    """A value as it would be written in TOML, for error messages."""
+    """A value as it would be written in TOML, for error messages, cut to _SHOW_CHARS."""
+    text = _show_nested(v, 8)
+    return text if len(text) <= _SHOW_CHARS else text[: _SHOW_CHARS - 3] + "..."
+
+
+def _show_nested(v: Any, depth: int) -> str:
+    if depth == 0:
+        return "..."  # deeply nested input: shown cut, never recursed into
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)
+        return json.dumps(v[: 2 * _SHOW_CHARS], ensure_ascii=False)
+    if isinstance(v, int) and abs(v) > 10**_SHOW_CHARS:
+        return f"(an integer of more than {_SHOW_CHARS} digits)"
     if isinstance(v, list | tuple):
-        return "[" + ", ".join(_show(x) for x in v) + "]"
+        return "[" + ", ".join(_show_nested(x, depth - 1) for x in v[:8]) + "]"
     if isinstance(v, Mapping):
-        return "{" + ", ".join(f"{k} = {_show(x)}" for k, x in v.items()) + "}"
+        items = list(v.items())[:8]
+        return "{" + ", ".join(f"{k} = {_show_nested(x, depth - 1)}" for k, x in items) + "}"
     return repr(v)
 
 
@@ -90,7 +102,12 @@ def _fail(path: str, what: str, v: Any) -> NoReturn:
 
 
 def _is_num(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer beyond float range (hundreds of digits)
+        return False
 
 
 @dataclass(frozen=True)
@@ -318,8 +335,8 @@ class ControllerConfig(_Record):
 
     strategy: registered controller plugin name ("pp", "pf", or an entry point; checked by the
     registry, not here). mode: "continuous" (evaluated inside every integrator stage) |
-    "sampled" (zero-order hold at rate_hz [Hz] > 0, output delayed by delay_ms [ms] >= 0; the
-    period and the delay must be integer multiples of model.timestep).
+    "sampled" (zero-order hold at rate_hz [Hz] in [1, 1e6], output delayed by delay_ms [ms]
+    >= 0; the period and the delay must be integer multiples of model.timestep).
     Sensor chain of a sampled controller (controllers/sensing.py; each needs mode = "sampled"),
     applied to the sensed wrench F_s the law uses, once per control sample, in this order:
     sensor_noise_N [N] >= 0 and sensor_noise_Nm [N m] >= 0: std of zero-mean Gaussian noise on
@@ -340,7 +357,7 @@ class ControllerConfig(_Record):
     _path: ClassVar[str] = "controller"
     strategy: str = _f("pp", _IDENTIFIER)
     mode: str = _f("continuous", _choice("continuous", "sampled"))
-    rate_hz: float = _f(1000.0, _Num("Hz", 0.0, open_lo=True))
+    rate_hz: float = _f(1000.0, _Num("Hz", 1.0, 1e6))
     delay_ms: float = _f(0.0, _Num("ms", 0.0))
     sensor_noise_N: float = _f(0.0, _Num("N", 0.0))
     sensor_noise_Nm: float = _f(0.0, _Num("N m", 0.0))
@@ -450,6 +467,10 @@ class Scenario:
         if self.run.name != self.name:  # `name` is authoritative; run.name mirrors it
             object.__setattr__(self, "run", replace(self.run, name=self.name))
         c, dt, T = self.controller, self.model.timestep, self.run.duration
+        if T / dt > MAX_STEPS:
+            what = f"<= {MAX_STEPS} physics steps ({_g(MAX_STEPS * dt)} s at model.timestep = "
+            what += f"{_g(dt)} s; the monitor keeps every step in memory) [s]"
+            _fail("run.duration", what, T)
         if c.mode == "sampled":
             if c.rate_hz * dt > 1.0 + _REL_TOL:
                 _fail("controller.rate_hz", f"<= 1/model.timestep = {_g(1 / dt)} [Hz]", c.rate_hz)
@@ -545,10 +566,16 @@ def parse_override(text: str) -> tuple[tuple[str, ...], Any]:
             f"--set {_show(text)}: malformed override, expected "
             "table.key=value (e.g. model.ks=2e4)",
         )
+    where = f"--set {'.'.join(path)}"
     try:
         return path, tomllib.loads(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         return path, value.strip()
+    except RecursionError:
+        raise ScenarioError("--set", f"{where}: value nested too deeply") from None
+    except ValueError:  # an integer beyond Python's 4300-digit int-from-text limit
+        msg = f"{where}: a number too long to read (> 4300 digits)"
+        raise ScenarioError("--set", msg) from None
 
 
 def _apply_override(raw: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
@@ -566,6 +593,10 @@ def _read_toml(path: Path) -> dict[str, Any]:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", f"{path}: TOML syntax error: {exc}") from None
+    except RecursionError:
+        raise ScenarioError("", f"{path}: arrays or tables nested too deeply") from None
+    except ValueError:  # an integer beyond Python's 4300-digit int-from-text limit
+        raise ScenarioError("", f"{path}: a number too long to read (> 4300 digits)") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError("", f"{path}: cannot read scenario file: {exc}") from None
 

@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from dualarm_sim import paths
+import dualarm_sim.paths as paths
+from dualarm_sim.errors import DualArmError
 from dualarm_sim.kinematics import solve_site_pose
 
 ARM_NAMES: tuple[str, str] = ("leader", "follower")
@@ -64,12 +65,11 @@ QUAT_RX_PI: tuple[float, ...] = (0.0, 1.0, 0.0, 0.0)
 SPRING_AXES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 
-class SceneError(ValueError):
+class SceneError(DualArmError, ValueError):
     """The scene cannot be built from these parameters (unreachable pose, singular start)."""
 
     def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field = field
+        super().__init__(field, f"{field}: {message}")
 
 
 @dataclass(frozen=True)

@@ -184,3 +184,47 @@ def test_dualarm_check_passes_on_shipped_scenarios(capsys: pytest.CaptureFixture
     out = capsys.readouterr().out
     assert status == 0, out
     assert f"{len(list(SCENARIOS_DIR.glob('*.toml')))} scenarios" in out
+
+
+def test_a_users_scenario_file_keeps_its_golden_beside_it_and_hints_work_as_printed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Without --golden, a scenario file's record is <its directory>/golden/<name>.toml (never
+    the installed package), and each command the check prints, run as printed, does what it
+    says: the missing-record hint creates it, the FAILED hint updates it."""
+    import shlex
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "proj").mkdir()
+    case = tmp_path / "proj" / "my_case.toml"
+    case.write_text('[run]\nduration = 0.1\n[controller]\nstrategy = "pp"\n')
+    packaged = sorted(p.name for p in GOLDEN_DIR.iterdir())
+
+    def hinted(out: str, prefix: str) -> list[str]:
+        """The command after ``prefix`` on a printed line (up to a closing backtick)."""
+        line = next(line for line in out.splitlines() if prefix in line)
+        return shlex.split(line.split(prefix, 1)[1].split("`")[0])
+
+    assert main(["check", "proj/my_case.toml"]) == 1
+    out = capsys.readouterr().out
+    assert "no golden record at proj/golden/my_case.toml" in out, out
+    argv = hinted(out, "create it with: ")
+    assert argv == ["dualarm", "check", "proj/my_case.toml", "--update"]
+    assert main(argv[1:]) == 0
+    capsys.readouterr()
+    assert (tmp_path / "proj" / "golden" / "my_case.toml").is_file()
+    assert main(["check", "proj/my_case.toml"]) == 0
+    assert "passed" in capsys.readouterr().out
+
+    case.write_text(case.read_text().replace('"pp"\n', '"pp"\nkp = 1500.0\n'))
+    assert main(["check", "proj/my_case.toml"]) == 1
+    argv = hinted(capsys.readouterr().out, "after a deliberate change run `")
+    assert argv == ["dualarm", "check", "proj/my_case.toml", "--update"]
+    assert main(argv[1:]) == 0 and main(["check", "proj/my_case.toml"]) == 0
+    capsys.readouterr()
+
+    # an explicit --golden travels into the hint
+    assert main(["check", "proj/my_case.toml", "--golden", "elsewhere"]) == 1
+    argv = hinted(capsys.readouterr().out, "create it with: ")
+    assert argv[2:] == ["proj/my_case.toml", "--golden", "elsewhere", "--update"]
+    assert sorted(p.name for p in GOLDEN_DIR.iterdir()) == packaged  # the package untouched

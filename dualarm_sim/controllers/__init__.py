@@ -5,12 +5,17 @@ from __future__ import annotations
 from importlib.metadata import EntryPoint, entry_points
 
 from dualarm_sim.controllers.base import Controller
+from dualarm_sim.errors import DualArmError
 
 ENTRY_POINT_GROUP = "dualarm_sim.controllers"
 
 
-class UnknownControllerError(LookupError):
-    """No controller plugin is registered under the requested name."""
+class UnknownControllerError(DualArmError, LookupError):
+    """No controller plugin is registered under the requested name (field
+    "controller.strategy")."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("controller.strategy", message)
 
 
 def _registered() -> dict[str, EntryPoint]:

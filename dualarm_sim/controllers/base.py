@@ -16,6 +16,7 @@ Plugins subclass `Controller`, set ``name`` and implement ``law``; they register
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -99,8 +100,9 @@ class ControlOutput:
     state: ArmsState
 
 
-class Controller:
-    """Base class of controller plugins. Subclasses set ``name`` and implement ``law``."""
+class Controller(abc.ABC):
+    """Abstract base class of controller plugins. Subclasses set ``name`` and implement
+    ``law`` (abstract: a subclass without it cannot be instantiated)."""
 
     name: ClassVar[str] = ""
     description: ClassVar[str] = ""
@@ -122,13 +124,13 @@ class Controller:
         """Advance the reference schedule to time t [s] (called at step boundaries)."""
         self.setpoint = self.references.at(t)
 
+    @abc.abstractmethod
     def law(self, state: ArmsState, setpoint: Setpoint) -> np.ndarray:
         """Commanded tool wrenches W (2, 6), a pure function of state and setpoint.
 
         With ``vectorised = True`` it must also accept arrays with a leading batch axis
         (state.p of shape (n, 2, 3), setpoint.p_1d of shape (n, 3), ...) and return (n, 2, 6).
         """
-        raise NotImplementedError(f"controller {type(self).__name__} must implement law()")
 
     def evaluate(
         self,

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,19 +39,16 @@ class Simulated:
 
 
 def simulate(scenario: Scenario, duration: float | None = None) -> Simulated:
-    """Run the scenario (optionally shortened to ``duration`` s) into a temporary directory,
-    with no sinks, and classify what it did (`Simulated`)."""
-    import tempfile
-
-    from dualarm_sim.runner import run
+    """Run the scenario (optionally shortened to ``duration`` s) in memory, with no sinks,
+    and classify what it did (`Simulated`)."""
+    from dualarm_sim.api import run
     from dualarm_sim.scenario import scenario_from_dict, scenario_to_dict
 
     if duration is not None:
         raw = scenario_to_dict(scenario)
         raw["run"]["duration"] = float(duration)
         scenario = scenario_from_dict(scenario.name, raw)
-    with tempfile.TemporaryDirectory(prefix="dualarm-linearize-") as tmp:
-        result = run(scenario, out_dir=Path(tmp) / "run")
+    result = run(scenario)  # in memory: no sinks, nothing written
     summary = result.summary
     n = result.monitor.n_observed
     late = np.asarray(result.monitor.saturated[max(1, int(n * (1 - LATE_FRACTION))) : n])

@@ -24,7 +24,6 @@ producer split it into blocks, so a replay from the MCAP gives the same chunks a
 from __future__ import annotations
 
 import queue
-import subprocess
 import threading
 import warnings
 from pathlib import Path
@@ -47,24 +46,6 @@ from .rerun_blueprint import (
 )
 
 _STOP = object()
-
-
-def disable_rerun_analytics() -> bool:
-    """Opt out of the Rerun viewer's usage analytics (``rerun analytics disable``).
-
-    Rerun 0.41 has no environment switch for this; the opt-out is the persistent per-user
-    config that this command writes. Returns False if the command could not run.
-    """
-    try:
-        subprocess.run(
-            [str(rerun_cli_path()), "analytics", "disable"],
-            check=True,
-            capture_output=True,
-            timeout=30,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return False
-    return True
 
 
 def _concat(blocks: list[Block], header: RunHeader) -> Block:
@@ -161,7 +142,7 @@ class RerunSink:
 
     Args:
         mode: ``"save"`` (write `path`, an ``.rrd``) or ``"spawn"`` (start a viewer and stream
-            to it; analytics are disabled first).
+            to it; the user's Rerun settings are not changed).
         path: output ``.rrd`` for ``save``.
         application_id: Rerun application id (recordings of one id share a blueprint).
         recording_id: Rerun recording id; default a fresh random one.
@@ -217,7 +198,7 @@ class RerunSink:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             rec.save(self.path, default_blueprint=blueprint)
         else:
-            disable_rerun_analytics()
+            # The user's own Rerun settings (analytics included) are left as they are.
             rr.spawn(
                 recording=rec, default_blueprint=blueprint, executable_path=str(rerun_cli_path())
             )

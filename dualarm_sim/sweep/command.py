@@ -6,9 +6,10 @@
                   [--map X,Y ...] [--map-reduce worst|first] [--no-maps] [--quiet]
 
 Exit status: 0 when the points asked for ran (``--max-points`` may leave some for later),
-2 for bad input before anything runs (one line naming the grid key or option), 130 for
-Ctrl-C (the table keeps every finished point: rerun with the same arguments and
-``--out DIR`` to resume).
+1 when any point in the table failed to run (verdict "error": the build refused it, or the
+run raised; each is printed with its reason), 2 for bad input before anything runs (one
+line naming the grid key or option), 130 for Ctrl-C (the table keeps every finished point:
+rerun with the same arguments and ``--out DIR`` to resume).
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from typing import Any
 
 from dualarm_sim.scenario import ScenarioError
 
-EXIT_OK, EXIT_INTERRUPTED = 0, 130
+EXIT_OK, EXIT_FAILED_POINTS, EXIT_INTERRUPTED = 0, 1, 130
+MAX_SHOWN_FAILURES = 20  # failed points printed one per line; the rest are counted
 
 
 def parse_map(text: str, keys: list[str]) -> tuple[str, str | None]:
@@ -44,6 +46,19 @@ def _resume_hint(args: argparse.Namespace, sweep_dir: Any) -> str:
         argv += ["--samples", str(args.samples), "--seed", str(args.seed or 0)]
     argv += ["--out", str(sweep_dir)]
     return " ".join(shlex.quote(a) for a in argv)
+
+
+def _failed_points(sweep_dir: Any, keys: list[str]) -> list[str]:
+    """One line per table row whose point could not run: its id, values, status, reason."""
+    from dualarm_sim.sweep.execute import ERROR, read_table
+
+    _, rows = read_table(sweep_dir)
+    return [
+        f"point {r['point_id']} ({', '.join(k + '=' + r.get(k, '') for k in keys)}): "
+        f"{r.get('status', '')}: {r.get('error', '') or 'no reason recorded'}"
+        for r in rows
+        if r.get("verdict") == ERROR
+    ]
 
 
 def _rows_without_rho(sweep_dir: Any) -> int:
@@ -156,6 +171,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if not result.complete:
         out.print(f"{result.n_points - result.n_done} points missing; run again with "
                   f"--out {result.sweep_dir} to add them")  # fmt: skip
+    failed = _failed_points(result.sweep_dir, plan.keys)
+    if failed:
+        from rich.markup import escape
+
+        for line in failed[:MAX_SHOWN_FAILURES]:
+            out.print(f"failed: {escape(line)}")
+        more = len(failed) - MAX_SHOWN_FAILURES
+        tail = f" ({more} more not shown; see {result.table})" if more > 0 else ""
+        out.print(f"dualarm sweep: {len(failed)} of {result.n_done} points failed{tail}")
+        return EXIT_FAILED_POINTS
     return EXIT_OK
 
 

@@ -53,7 +53,6 @@ import io
 import json
 import os
 import platform
-import tempfile
 import threading
 import time
 import uuid
@@ -64,7 +63,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from dualarm_sim import paths
+import dualarm_sim.paths as paths
 from dualarm_sim.scenario import Scenario, ScenarioError, load_scenario, scenario_to_toml
 from dualarm_sim.sweep.grid import (
     GridAxis,
@@ -298,29 +297,28 @@ def pool_worker_init() -> None:
 def run_point(scenario: Scenario) -> dict[str, Any]:
     """Run one point and return its `RESULT_COLUMNS` (None where a value is unknown).
 
-    The run goes to a temporary directory that is removed afterwards. A point the build
+    The run is in memory (`dualarm_sim.run`, no sinks). A point the build
     refuses (ScenarioError: an unreachable target, a singular start) gets verdict and status
     "error"; one whose run raises anything else gets verdict "error" and status "failed" (a
     bug: kept in the table to be seen, rerun on resume). The reason goes in "error". A
     failing linearization keeps the run's results and puts its reason in "error".
     """
-    from dualarm_sim.runner import run
+    from dualarm_sim.api import run
 
     row: dict[str, Any] = dict.fromkeys(RESULT_COLUMNS)
     errors = []
     with _RUN_LOCK:
         t0 = time.perf_counter()  # not counting the wait for another thread's run
-        with tempfile.TemporaryDirectory(prefix="dualarm-sweep-") as tmp:
-            try:
-                summary = run(scenario, out_dir=Path(tmp) / "run").summary
-            except ScenarioError as err:  # the build refuses this point: a result
-                row.update(verdict=ERROR, status=ERROR)
-                errors.append(_one_line(err))
-            except Exception as err:  # a bug or a crash: shown, and rerun on resume
-                row.update(verdict=ERROR, status=FAILED)
-                errors.append(_one_line(err))
-            else:
-                row.update({key: summary.get(key) for key in SUMMARY_COLUMNS})
+        try:
+            summary = run(scenario).summary  # in memory: no sinks, nothing written
+        except ScenarioError as err:  # the build refuses this point: a result
+            row.update(verdict=ERROR, status=ERROR)
+            errors.append(_one_line(err))
+        except Exception as err:  # a bug or a crash: shown, and rerun on resume
+            row.update(verdict=ERROR, status=FAILED)
+            errors.append(_one_line(err))
+        else:
+            row.update({key: summary.get(key) for key in SUMMARY_COLUMNS})
         if row["status"] not in (ERROR, FAILED):
             try:
                 linearize = _linearizer()
