@@ -1,6 +1,8 @@
-"""Tests of dualarm_sim.env: the dm_env contract (dm_env's own EnvironmentTestMixin), specs,
+"""Tests of dualarm_sim.suite, the dm_control environment: the dm_env contract (dm_env's own
+EnvironmentTestMixin), dm_control's Physics and named access on the run's exact model, specs,
 determinism, exact agreement of a hand-written PF policy with the built-in PF controller,
-episode ends (duration, divergence) and refusals of bad actions and settings."""
+episode ends (duration, divergence), refusals of bad actions and settings, and the
+`DualArmEnv` class (the same environment) kept for existing code."""
 
 from __future__ import annotations
 
@@ -9,19 +11,23 @@ import unittest
 import dm_env
 import numpy as np
 import pytest
+from dm_control.mujoco import Physics
+from dm_control.rl import control
 from dm_env import test_utils
 
-from dualarm_sim.env import OBSERVATION_FIELDS, DualArmEnv
+from dualarm_sim import suite
+from dualarm_sim.env import DualArmEnv
 from dualarm_sim.runner import run
 from dualarm_sim.scenario import ScenarioError, load_scenario
+from dualarm_sim.suite import OBSERVATION_FIELDS, DualArmTask
 
 
-def pf_policy(env: DualArmEnv, obs: dict) -> np.ndarray:
+def pf_policy(env: control.Environment, obs: dict) -> np.ndarray:
     """The paper's PF follower law (4.47) as a policy: W_2 = Kf (F_d - F_c), F_c = -F_s."""
-    return env.setup.controller.gains.kf * (obs["desired_wrench"] - (-obs["sensed_wrench"]))
+    return env.task.setup.controller.gains.kf * (obs["desired_wrench"] - (-obs["sensed_wrench"]))
 
 
-def rollout(env: DualArmEnv, actions: np.ndarray) -> list[dm_env.TimeStep]:
+def rollout(env: control.Environment, actions: np.ndarray) -> list[dm_env.TimeStep]:
     steps = [env.reset()]
     for a in actions:
         steps.append(env.step(a))
@@ -31,8 +37,8 @@ def rollout(env: DualArmEnv, actions: np.ndarray) -> list[dm_env.TimeStep]:
 class TestDmEnvContract(test_utils.EnvironmentTestMixin, unittest.TestCase):
     """dm_env's own interface checks; the sequence runs through two LAST -> FIRST cycles."""
 
-    def make_object_under_test(self) -> DualArmEnv:
-        return DualArmEnv("pf_hold", control_steps=5, overrides=["run.duration=0.05"])
+    def make_object_under_test(self) -> control.Environment:
+        return suite.load("pf_hold", ["run.duration=0.05"], control_steps=5)
 
     def make_action_sequence(self):
         for _ in range(25):  # 10 steps per episode
@@ -40,7 +46,7 @@ class TestDmEnvContract(test_utils.EnvironmentTestMixin, unittest.TestCase):
 
 
 def test_observations_match_their_specs() -> None:
-    env = DualArmEnv("pf_hold", control_steps=3, overrides=["run.duration=0.03"])
+    env = suite.load("pf_hold", ["run.duration=0.03"], control_steps=3)
     spec = env.observation_spec()
     assert [(k, s.shape) for k, s in spec.items()] == [(k, (n,)) for k, n in OBSERVATION_FIELDS]
     steps = rollout(env, np.zeros((12, 6)))  # 10 steps to the end, then FIRST, MID
@@ -60,9 +66,13 @@ def test_observations_match_their_specs() -> None:
     # Contents: at home the spring is unstretched; F_d = 10 N pushing toward the leader.
     first = env.reset().observation
     np.testing.assert_allclose(first["sensed_wrench"], 0.0, atol=1e-9)
-    np.testing.assert_allclose(first["desired_wrench"][:3], -10.0 * env.setup.home.u, atol=1e-12)
-    np.testing.assert_allclose(first["follower_position"], env.setup.home.p_2, atol=1e-12)
-    np.testing.assert_allclose(first["follower_rotation"], env.setup.home.R_2.ravel(), atol=1e-12)
+    np.testing.assert_allclose(
+        first["desired_wrench"][:3], -10.0 * env.task.setup.home.u, atol=1e-12
+    )
+    np.testing.assert_allclose(first["follower_position"], env.task.setup.home.p_2, atol=1e-12)
+    np.testing.assert_allclose(
+        first["follower_rotation"], env.task.setup.home.R_2.ravel(), atol=1e-12
+    )
     np.testing.assert_allclose(first["leader_pose_error"], 0.0, atol=1e-9)
     assert env.step(np.zeros(6)).observation["time"][0] == pytest.approx(3e-3, abs=1e-15)
 
@@ -71,7 +81,7 @@ def test_rollouts_with_equal_actions_are_bit_identical() -> None:
     actions = np.random.default_rng(0).uniform(-5.0, 5.0, size=(40, 6))
     overrides = ["run.duration=0.2", "controller.force_steps=[{t = 0.1, force = 20.0}]"]
     kw = {"control_steps": 2, "overrides": overrides}
-    env_a, env_b = DualArmEnv("pf_force_step", **kw), DualArmEnv("pf_force_step", **kw)
+    env_a, env_b = suite.load("pf_force_step", **kw), suite.load("pf_force_step", **kw)
     runs = [rollout(env_a, actions), rollout(env_b, actions), rollout(env_a, actions)]  # + reset
     for steps in runs[1:]:
         for ref, ts in zip(runs[0], steps, strict=True):
@@ -107,7 +117,7 @@ def test_pf_policy_reproduces_builtin_pf_sampled_run_exactly(tmp_path) -> None:
         result = run(builtin, out_dir=tmp_path / integrator)
         assert result.summary["status"] == "completed"
 
-        env = DualArmEnv(scenario, overrides=["run.duration=2.0"])
+        env = suite.load(scenario, ["run.duration=2.0"])
         ts = env.reset()
         while not ts.last():
             ts = env.step(pf_policy(env, ts.observation))
@@ -115,42 +125,43 @@ def test_pf_policy_reproduces_builtin_pf_sampled_run_exactly(tmp_path) -> None:
         np.testing.assert_array_equal(
             ts.observation["sensed_wrench"][:3], result.summary["final_sensor_force_N"]
         )
-        np.testing.assert_array_equal(env.data.qpos, result.setup.data.qpos)
-        np.testing.assert_array_equal(env.data.qvel, result.setup.data.qvel)
+        np.testing.assert_array_equal(env.physics.data.qpos, result.setup.data.qpos)
+        np.testing.assert_array_equal(env.physics.data.qvel, result.setup.data.qvel)
 
 
 def test_episode_ends_with_last_at_the_duration() -> None:
-    env = DualArmEnv("pf_hold", control_steps=5, overrides=["run.duration=0.023"])
+    env = suite.load("pf_hold", ["run.duration=0.023"], control_steps=5)
     steps = rollout(env, np.zeros((5, 6)))  # 23 physics steps: 5 + 5 + 5 + 5 + 3
     assert [ts.step_type for ts in steps] == [dm_env.StepType.FIRST] + [dm_env.StepType.MID] * 4 + [
         dm_env.StepType.LAST
     ]
-    assert steps[-1].discount == 1.0 and env.divergence_reason is None
+    assert steps[-1].discount == 1.0 and env.task.divergence_reason is None
     assert steps[-1].observation["time"][0] == pytest.approx(0.023, abs=1e-12)
     assert env.step(np.zeros(6)).first()  # auto-reset, action ignored
 
 
 def test_divergence_ends_with_discount_zero() -> None:
-    env = DualArmEnv("pf_hold")
+    env = suite.load("pf_hold")
     env.reset()
-    env.data.qvel[env.setup.scene.follower.dof_adr[0]] = 60.0  # [rad/s], > QVEL_RUNAWAY
+    follower = env.task.setup.scene.follower
+    env.physics.data.qvel[follower.dof_adr[0]] = 60.0  # [rad/s], > QVEL_RUNAWAY
     ts = env.step(np.zeros(6))
     assert ts.last() and ts.discount == 0.0
-    assert "runaway" in env.divergence_reason
-    assert env.step(np.zeros(6)).first() and env.divergence_reason is None
+    assert "runaway" in env.task.divergence_reason
+    assert env.step(np.zeros(6)).first() and env.task.divergence_reason is None
 
 
-def test_default_reward_and_subclass_override() -> None:
-    env = DualArmEnv("pf_hold")
+def test_default_reward_and_a_task_subclass_override() -> None:
+    env = suite.load("pf_hold")
     env.reset()
     # At rest at home: F_s = 0, v_2 ~ 0, so r = -(10 N)^2.
     assert env.step(np.zeros(6)).reward == pytest.approx(-100.0, rel=1e-3)
 
-    class Zero(DualArmEnv):
+    class Zero(DualArmTask):
         def reward(self, observation, action) -> float:
             return 0.0
 
-    zero = Zero("pf_hold")
+    zero = suite.load("pf_hold", task_class=Zero)
     zero.reset()
     assert zero.step(np.zeros(6)).reward == 0.0
 
@@ -168,7 +179,7 @@ def test_default_reward_and_subclass_override() -> None:
     ],
 )
 def test_bad_action_raises(action, message) -> None:
-    env = DualArmEnv("pf_hold")
+    env = suite.load("pf_hold")
     env.reset()
     with pytest.raises(ValueError, match=message):
         env.step(action)
@@ -177,16 +188,72 @@ def test_bad_action_raises(action, message) -> None:
 def test_refusals_and_overrides() -> None:
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="control_steps"):
-            DualArmEnv("pf_hold", control_steps=bad)
+            suite.load("pf_hold", control_steps=bad)
     with pytest.raises(ScenarioError, match="every physics step"):
-        DualArmEnv("sampled_delay")  # 500 Hz with a 2 ms delay: not what the env runs
-    env = DualArmEnv(load_scenario("pf_hold"), overrides=["run.duration=0.01", "model.ks=2e4"])
-    assert (env.scenario.run.duration, env.scenario.model.ks) == (0.01, 2e4)
-    assert env.setup.n_steps == 10
+        suite.load("sampled_delay")  # 500 Hz with a 2 ms delay: not what the env runs
+    env = suite.load(load_scenario("pf_hold"), {"run.duration": 0.01, "model.ks": 2e4})
+    assert (env.task.setup.scenario.run.duration, env.task.setup.scenario.model.ks) == (0.01, 2e4)
+    assert env.task.setup.n_steps == 10
 
 
 def test_a_sensor_chain_is_refused() -> None:
     """The env observes the true wrench: a scenario with sensor noise/filter/delay is refused
     instead of silently ignoring them."""
     with pytest.raises(ScenarioError, match="sensor"):
-        DualArmEnv("realistic_sensor")
+        suite.load("realistic_sensor")
+
+
+def test_physics_is_dm_controls_on_the_runs_exact_model_with_named_access() -> None:
+    """The Physics wraps the very MjModel the build made (shared, not a copy), and dm_control's
+    named indexing reads the state by MuJoCo names."""
+    env = suite.load("pf_hold", ["run.duration=0.01"])
+    physics = env.physics
+    assert isinstance(physics, Physics)
+    assert physics.model.ptr is env.task.setup.scene.model
+    env.reset()
+    home = env.task.setup.data.qpos  # the build's initial state (home keyframe)
+    named = physics.named.data.qpos
+    for i, arm in enumerate(("leader", "follower")):
+        for j, joint in enumerate(("shoulder_pan", "shoulder_lift", "elbow")):
+            assert named[f"{arm}/{joint}"] == home[6 * i + j]
+    env.step(np.zeros(6))
+    assert physics.data.time == pytest.approx(1e-3, abs=1e-15)
+    assert physics.named.data.qvel["follower/elbow"] == physics.data.qvel[8]
+
+
+def test_reset_step_and_task_seed_determinism() -> None:
+    """Two environments with the same seed, and one reset twice, give bit-identical rollouts
+    under the same random actions; the dm_control task seed is the task's RandomState."""
+    actions = np.random.default_rng(1).uniform(-3.0, 3.0, size=(12, 6))
+    a = suite.load("pp_hold", ["run.duration=0.02"], control_steps=2, random=7)
+    b = suite.load("pp_hold", ["run.duration=0.02"], control_steps=2, random=7)
+    assert a.task.random.randint(1 << 30) == b.task.random.randint(1 << 30)
+    runs = [rollout(a, actions), rollout(b, actions), rollout(a, actions)]
+    for steps in runs[1:]:
+        for ref, ts in zip(runs[0], steps, strict=True):
+            assert (ts.step_type, ts.reward, ts.discount) == (
+                ref.step_type,
+                ref.reward,
+                ref.discount,
+            )
+            for name in ref.observation:
+                np.testing.assert_array_equal(ts.observation[name], ref.observation[name])
+
+
+def test_dualarmenv_is_the_same_environment() -> None:
+    """The class kept for existing code is the suite's environment, not a second one."""
+    env = DualArmEnv("pf_hold", control_steps=2, overrides=["run.duration=0.01"])
+    ref = suite.load("pf_hold", ["run.duration=0.01"], control_steps=2)
+    assert isinstance(env, control.Environment) and isinstance(env.task, DualArmTask)
+    for x, y in zip(rollout(env, np.ones((6, 6))), rollout(ref, np.ones((6, 6))), strict=True):
+        assert (x.step_type, x.reward) == (y.step_type, y.reward)
+    assert env.divergence_reason is None and env.setup.n_steps == 10
+    assert env.data is env.physics.data.ptr and env.model is env.task.setup.scene.model
+
+    class Zero(DualArmEnv):
+        def reward(self, observation, action) -> float:
+            return 0.0
+
+    zero = Zero("pf_hold")
+    zero.reset()
+    assert zero.step(np.zeros(6)).reward == 0.0
