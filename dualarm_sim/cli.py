@@ -156,6 +156,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             sinks=_make_sinks(args),
             progress=progress,
         )
+    assert result.run_dir is not None  # the CLI always writes its run directory
     mcap = result.run_dir / "run.mcap"
     if mcap.is_file():
         from dualarm_sim.recording.report import make_report

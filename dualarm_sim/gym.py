@@ -19,7 +19,7 @@ observation a ``Dict`` of float64 ``Box`` es named as in `suite.OBSERVATION_FIEL
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
@@ -42,14 +42,14 @@ ENV_ID = "dualarm_sim/DualArm-v0"
 __all__ = ["ENV_ID", "DualArmGymEnv"]
 
 
-class DualArmGymEnv(gymnasium.Env[dict[str, np.ndarray], np.ndarray]):
+class DualArmGymEnv(gymnasium.Env[dict[str, Any], np.ndarray]):
     """``suite.load(scenario, overrides, control_steps=...)`` behind Gymnasium's API.
 
     ``render_mode``: None or "rgb_array" (dm_control's offscreen renderer; needs an OpenGL
     backend, e.g. ``MUJOCO_GL=egl`` on a headless machine).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium's)
 
     def __init__(
         self,
@@ -90,7 +90,7 @@ class DualArmGymEnv(gymnasium.Env[dict[str, np.ndarray], np.ndarray]):
             {"divergence_reason": reason},
         )
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
         frame: np.ndarray = self.dm_env.physics.render(height=240, width=320)

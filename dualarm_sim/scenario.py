@@ -217,7 +217,7 @@ class _Steps:
     def __call__(self, v: Any, path: str) -> tuple[Any, ...]:
         if not isinstance(v, list | tuple):
             _fail(path, f"a list of tables {{{', '.join(self.item.keys())}}}", v)
-        out = tuple(
+        out: tuple[Any, ...] = tuple(
             x if isinstance(x, self.item) else _build(self.item, x, f"{path}[{i}]")
             for i, x in enumerate(v)
         )
@@ -236,6 +236,7 @@ class _Record:
     """Base of every scenario record: validates and normalises its fields on construction."""
 
     _path: ClassVar[str]  # key path prefix in error messages ("model")
+    __dataclass_fields__: ClassVar[dict[str, Any]]  # every subclass is a dataclass
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -503,13 +504,13 @@ class Scenario:
                         f'controller.{key}: needs controller.mode = "sampled" (the sensor chain '
                         f"acts on a digital controller's samples), got {_show(value)}",
                     )
-        for path, steps in (
-            ("controller.force_steps", c.force_steps),
-            ("targets.steps", self.targets.steps),
+        for path, times in (
+            ("controller.force_steps", [step.t for step in c.force_steps]),
+            ("targets.steps", [step.t for step in self.targets.steps]),
         ):
-            for i, step in enumerate(steps):
-                if not step.t < T:
-                    _fail(f"{path}[{i}].t", f"< run.duration = {_g(T)} [s]", step.t)
+            for i, t in enumerate(times):
+                if not t < T:
+                    _fail(f"{path}[{i}].t", f"< run.duration = {_g(T)} [s]", t)
 
 
 # ------------------------------------------------------------------------------ conversions

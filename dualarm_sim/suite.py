@@ -71,6 +71,7 @@ import numpy as np
 from dualarm_sim.api import Overrides, resolve_scenario
 from dualarm_sim.build import RunSetup, setup_run
 from dualarm_sim.controllers.base import Controller, measure
+from dualarm_sim.controllers.execution import SampledStepper
 from dualarm_sim.errors import DualArmError
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.runner import divergence
@@ -151,7 +152,7 @@ def _checked_setup(scenario: Scenario) -> RunSetup:
             "the environment observes the true sensor wrench; model sensor noise, filtering and "
             "delay inside your policy (set the controller.sensor_* fields to 0)",
         )
-    if stepper.mode == "sampled" and (stepper.period_steps != 1 or stepper.delay_steps):
+    if isinstance(stepper, SampledStepper) and (stepper.period_steps != 1 or stepper.delay_steps):
         dt = scenario.model.timestep
         raise ScenarioError(
             "controller.rate_hz",

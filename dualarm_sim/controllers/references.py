@@ -7,7 +7,7 @@ certificate applies between jumps; the monitor books each jump as a known change
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -28,6 +28,8 @@ class Setpoint:
     p_2d: np.ndarray
     R_2d: np.ndarray
     F_d: np.ndarray
+    p_d: np.ndarray = field(init=False, repr=False, compare=False)  # derived, below
+    R_d: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # Both arms' targets stacked on an arm axis, (..., 2, 3) and (..., 2, 3, 3), so a law
@@ -42,6 +44,7 @@ class References:
 
     times: tuple[float, ...]
     setpoints: tuple[Setpoint, ...]
+    _times: np.ndarray = field(init=False, repr=False, compare=False)  # times as an array
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_times", np.asarray(self.times, dtype=float))

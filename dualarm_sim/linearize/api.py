@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from dualarm_sim.build import setup_run
-from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.execution import SampledStepper, control_callback
 from dualarm_sim.linearize.equilibrium import _rest_data, find_equilibrium
 from dualarm_sim.linearize.jacobians import (
     FD_EPS,
@@ -77,6 +77,7 @@ def linearize(
         queue, sensor_states = 0, 0
     else:
         method = "sampled-augmented"
+        assert isinstance(setup.stepper, SampledStepper)  # mode == "sampled"
         P, D = setup.stepper.period_steps, setup.stepper.delay_steps
         chain = SensorChain.of(setup)
         mats = []
@@ -90,6 +91,7 @@ def linearize(
                     A_s, B_s = step_jacobians_fd(model, base, e, with_ctrl=True, eps_u=e_u)
                 else:
                     A_s, B_s = _transition_fd(model, base, e, True, e_u)
+            assert B_s is not None  # with_ctrl: the input Jacobian is computed
             mats.append(
                 sampled_period_matrix(
                     A_s, B_s, K_x, P, D, K_w=K_w, H=H, chain=chain if chain.dim else None

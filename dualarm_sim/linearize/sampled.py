@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 
 from dualarm_sim.build import RunSetup
+from dualarm_sim.controllers.execution import SampledStepper
 from dualarm_sim.linearize.jacobians import FD_EPS, FD_EPS_INPUT
 from dualarm_sim.linearize.state import _qpos_diff, _state_spec, _tangent
 
@@ -181,6 +182,7 @@ def sampled_period_step(
     ctrl vectors ``queue`` = [u_{j-L}, ..., u_{j-1}] on the schedule of `SampledStepper`,
     integrate P steps. Returns (s', queue')."""
     model = setup.scene.model
+    assert isinstance(setup.stepper, SampledStepper)  # only sampled loops have a period map
     P, D = setup.stepper.period_steps, setup.stepper.delay_steps
     _, src = _queue_layout(P, D)
     u_new, F_s = _law_ctrl(setup, data, lambda F: chain.C @ s + chain.D @ F)
@@ -199,6 +201,7 @@ def sampled_period_map(
     model = setup.scene.model
     nv, na, nu = model.nv, model.na, model.nu
     nx, ns = 2 * nv + na, chain.dim
+    assert isinstance(setup.stepper, SampledStepper)  # only sampled loops have a period map
     L, _ = _queue_layout(setup.stepper.period_steps, setup.stepper.delay_steps)
     spec = _state_spec()
     state = np.empty(mujoco.mj_stateSize(model, spec))

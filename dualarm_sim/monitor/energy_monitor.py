@@ -315,7 +315,7 @@ class EnergyMonitor:
     def _V_window(self, lo: int, seg: int) -> np.ndarray:
         V = self.fields["V"][lo : lo + 5].copy()
         for j in np.flatnonzero(self.segment[lo : lo + 5] != seg):
-            V[j] = self._kin_w[lo + j] + self._U_against(lo + j, seg)
+            V[j] = self._kin_w[lo + j] + self._U_against(int(lo + j), seg)
         return V
 
     def _derivatives(self, start: int, stop: int) -> None:

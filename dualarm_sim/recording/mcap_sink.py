@@ -24,6 +24,7 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import foxglove
 import numpy as np
@@ -74,7 +75,7 @@ def _color(rgba: np.ndarray) -> fm.Color:
 
 def scene_update_from_geoms(shapes: list[GeomShape]) -> fm.SceneUpdate:
     """One frame-locked ``SceneEntity`` per frame, holding that frame's geoms."""
-    by_frame: dict[str, dict[str, list]] = {}
+    by_frame: dict[str, dict[str, Any]] = {}  # frame -> SceneEntity keyword -> primitives
     for s in shapes:
         prims = by_frame.setdefault(
             s.frame, {"cubes": [], "spheres": [], "cylinders": [], "triangles": []}

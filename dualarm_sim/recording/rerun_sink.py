@@ -119,9 +119,9 @@ def geom_archetype(shape: GeomShape) -> rr.AsComponents | None:
             fill_mode=solid,
         )
     if shape.kind in ("sphere", "ellipsoid"):
-        half = [r, r, r] if shape.kind == "sphere" else shape.size
+        semi_axes = [r, r, r] if shape.kind == "sphere" else shape.size
         return rr.Ellipsoids3D(
-            half_sizes=[half],
+            half_sizes=[semi_axes],
             centers=[shape.pos],
             quaternions=[q],
             colors=color,

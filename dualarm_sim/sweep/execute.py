@@ -57,7 +57,7 @@ import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -253,8 +253,9 @@ def _linearizer() -> Callable[[Scenario], Any] | None:
         except ModuleNotFoundError as err:
             if err.name != "dualarm_sim.linearize":
                 raise
-            linearize = None
-        _linearize = linearize
+            _linearize = None
+        else:
+            _linearize = linearize
     return _linearize
 
 
@@ -446,7 +447,7 @@ def open_sweep_dir(
 
 # ------------------------------------------------------------------------------- backends
 Task = tuple[Point, Scenario]
-Results = Iterator[tuple[Point, dict[str, Any]]]
+Results = Generator[tuple[Point, dict[str, Any]], None, None]
 
 
 def _run_inline(tasks: list[Task]) -> Results:

@@ -234,9 +234,11 @@ def sample_points(axes: Sequence[GridAxis], n: int, seed: int) -> list[Point]:
     columns: list[list[Any]] = []
     for axis in axes:
         if axis.kind == "log":
-            lo, hi = math.log(axis.lo), math.log(axis.hi)  # type: ignore[arg-type]
+            assert axis.lo is not None and axis.hi is not None  # a ranged axis has both ends
+            lo, hi = math.log(axis.lo), math.log(axis.hi)
             columns.append([_round(math.exp(x)) for x in rng.uniform(lo, hi, size=n)])
         elif axis.kind == "lin":
+            assert axis.lo is not None and axis.hi is not None
             columns.append([_round(float(x)) for x in rng.uniform(axis.lo, axis.hi, size=n)])
         else:
             picks = rng.integers(0, len(axis.values), size=n)

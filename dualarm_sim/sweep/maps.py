@@ -157,7 +157,8 @@ def _boundary_grid(tx: np.ndarray, ty: np.ndarray, rho: np.ndarray) -> list[np.n
     ox, oy = np.argsort(tx), np.argsort(ty)
     z = np.ma.masked_invalid(rho[np.ix_(oy, ox)])
     gen = contourpy.contour_generator(x=tx[ox], y=ty[oy], z=z)
-    return [line for line in gen.lines(1.0) if len(line) >= 2]
+    lines: list[np.ndarray] = list(gen.lines(1.0))  # type: ignore[arg-type]  # LineType.Separate
+    return [line for line in lines if len(line) >= 2]
 
 
 def _boundary_scatter(tx: np.ndarray, ty: np.ndarray, rho: np.ndarray) -> list[np.ndarray]:
@@ -177,7 +178,8 @@ def _boundary_scatter(tx: np.ndarray, ty: np.ndarray, rho: np.ndarray) -> list[n
     GX, GY = np.meshgrid(gx, gy)
     z = LinearTriInterpolator(tri, rho[ok])(GX, GY)
     gen = contourpy.contour_generator(x=gx, y=gy, z=np.ma.masked_invalid(np.ma.filled(z, np.nan)))
-    return [line for line in gen.lines(1.0) if len(line) >= 2]
+    lines: list[np.ndarray] = list(gen.lines(1.0))  # type: ignore[arg-type]  # LineType.Separate
+    return [line for line in lines if len(line) >= 2]
 
 
 def make_map(
@@ -280,7 +282,7 @@ def make_map(
             ax_y.style(panel, "y")
         else:
             panel.set_yticks([])
-    handles = [
+    handles: list[Any] = [
         Patch(facecolor=VERDICT_COLOURS[v], label=f"{v} ({shown[v]})")
         for v in VERDICT_SEVERITY
         if shown.get(v)
