@@ -12,10 +12,35 @@ asked for), `load_scenario`, `Scenario`, `DualArmError` (base of every refusal) 
 (Gymnasium, ``gymnasium.make("dualarm_sim/DualArm-v0")``).
 """
 
-from dualarm_sim.api import RunResult, run
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 from dualarm_sim.errors import DualArmError
-from dualarm_sim.scenario import Scenario, ScenarioError, load_scenario
 from dualarm_sim.version import __version__
+
+if TYPE_CHECKING:
+    from dualarm_sim.api import RunResult, run
+    from dualarm_sim.scenario import Scenario, ScenarioError, load_scenario
+
+# Loaded on first use (PEP 562), so `import dualarm_sim.scenario` and `dualarm list` do not
+# pay for MuJoCo and the runner.
+_LAZY = {
+    "RunResult": "dualarm_sim.api",
+    "run": "dualarm_sim.api",
+    "Scenario": "dualarm_sim.scenario",
+    "ScenarioError": "dualarm_sim.scenario",
+    "load_scenario": "dualarm_sim.scenario",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'dualarm_sim' has no attribute {name!r}")
+
 
 __all__ = [
     "DualArmError",

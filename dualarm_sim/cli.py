@@ -1,8 +1,8 @@
 """The ``dualarm`` command: run scenarios, inspect the model, list what ships.
 
 Exit status: 0 when a run completes or diverges (the summary's status says which), 2 for bad
-input (one line naming the field), 130 for Ctrl-C (files are still written), 1 for internal
-errors.
+input (any `DualArmError`: one line naming the field, nothing written), 130 for Ctrl-C (files
+are still written), 1 for internal errors.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+import dualarm_sim.paths as paths
 from dualarm_sim.errors import DualArmError
 from dualarm_sim.scenario import DEFAULT_SCENARIO, ScenarioError, list_scenarios, load_scenario
 
@@ -210,6 +211,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         _need_display("--spawn")
     if not args.spawn and args.save is None:
         args.save = str(mcap.with_name(mcap.stem + "_replay.rrd"))
+    if args.save:
+        paths.refuse_file_in_path(Path(args.save).parent, "--save")
     result = replay_to_rerun(mcap, save=Path(args.save) if args.save else None, spawn=args.spawn)
     print(result.summary())
     if args.save:
@@ -223,6 +226,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     mcap = _mcap_path(args.run)
     out = Path(args.out) if args.out else mcap.with_name("report.png")
+    paths.refuse_file_in_path(out.parent, "--out")
     print(f"wrote {make_report(mcap, out)}")
     return EXIT_OK
 

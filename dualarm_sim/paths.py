@@ -13,12 +13,23 @@ import os
 from importlib.resources import files
 from pathlib import Path
 
+from dualarm_sim.errors import DualArmError
+
 # A regular (non-namespace, non-zipped) package: its resources are plain files on disk.
 PACKAGE_DIR: Path = Path(str(files("dualarm_sim")))
 MODELS_DIR: Path = PACKAGE_DIR / "models"
 SCENARIOS_DIR: Path = PACKAGE_DIR / "scenarios"
 GOLDEN_DIR: Path = PACKAGE_DIR / "golden"
 LOGS_ENV = "DUALARM_LOGS_DIR"
+
+
+def refuse_file_in_path(directory: Path, option: str = "--out") -> None:
+    """Refuse (DualArmError naming ``option``) an output directory that is a file or lies
+    under one; nothing is created."""
+    for parent in (directory, *directory.parents):
+        if parent.exists() and not parent.is_dir():
+            where = "is a file" if parent == directory else f"lies under a file ({parent})"
+            raise DualArmError(option, f"{option} {directory}: {where}; give a directory")
 
 
 def logs_dir() -> Path:

@@ -237,10 +237,7 @@ def run(
 def check_run_dir(run_dir: Path) -> None:
     """Refuse (ScenarioError "--out") a run directory that already holds a run, is a file,
     or lies under a file; nothing is created."""
-    for parent in (run_dir, *run_dir.parents):
-        if parent.exists() and not parent.is_dir():
-            where = "is a file" if parent == run_dir else f"lies under a file ({parent})"
-            raise ScenarioError("--out", f"--out {run_dir}: {where}; give a directory")
+    paths.refuse_file_in_path(run_dir, "--out")
     held = [name for name in RUN_FILES if (run_dir / name).exists()]
     if held:
         raise ScenarioError(

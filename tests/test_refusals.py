@@ -98,6 +98,9 @@ def test_an_out_that_is_a_file_or_under_one_is_refused(capsys, cwd: Path) -> Non
     assert line.endswith("--out afile: is a file; give a directory")
     line = refused(capsys, cwd, "run", "--out", "afile/x/y", *SHORT)
     assert line.endswith("--out afile/x/y: lies under a file (afile); give a directory")
+    grid = ("--grid", "model.ks=1e3,1e4", "--set", "run.duration=0.01", "--workers", "0")
+    line = refused(capsys, cwd, "sweep", "pp_hold", *grid, "--out", "afile/sweep")
+    assert line.endswith("--out afile/sweep: lies under a file (afile); give a directory")
     assert (cwd / "afile").read_text() == "mine\n"
 
 

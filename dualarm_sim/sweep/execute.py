@@ -390,6 +390,7 @@ def open_sweep_dir(
     rows it already holds by point id. Refuses (ScenarioError on "--out") a different sweep;
     appends to ``notes`` what a resumed sweep should know (the package source changed)."""
     sweep_dir = default_sweep_dir(plan.base.name) if out_dir is None else Path(out_dir)
+    paths.refuse_file_in_path(sweep_dir, "--out")
     header_path, table_path = sweep_dir / HEADER_NAME, sweep_dir / TABLE_NAME
     if not header_path.exists():
         if table_path.exists():
