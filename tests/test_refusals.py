@@ -160,3 +160,27 @@ def test_api_refuses_before_writing(cwd: Path) -> None:
         dualarm_sim.run("pp_hold", sinks=("csv",))
     assert tree(cwd) == set()
     assert load_scenario("pp_hold").record.mcap  # the shipped default the CLI must not override
+
+
+def test_spawning_a_viewer_leaves_the_users_rerun_settings_alone(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """RerunSink(mode="spawn") starts the viewer and nothing else: no `rerun analytics ...`
+    (or any other) command that would rewrite the user's Rerun config."""
+    import subprocess
+
+    import rerun as rr
+
+    from dualarm_sim.build import setup_run
+    from dualarm_sim.recording.rerun_sink import RerunSink
+    from dualarm_sim.sinks import run_header
+
+    commands: list[object] = []
+    monkeypatch.setattr(subprocess, "run", lambda *a, **k: commands.append(a))
+    monkeypatch.setattr(subprocess, "Popen", lambda *a, **k: commands.append(a))
+    spawned: list[dict] = []
+    monkeypatch.setattr(rr, "spawn", lambda **kw: spawned.append(kw))
+    sink = RerunSink(mode="spawn")
+    sink.open(run_header(setup_run(load_scenario("pp_hold", ["run.duration=0.01"]))))
+    sink.close("completed")
+    assert len(spawned) == 1 and commands == []

@@ -257,3 +257,13 @@ def test_dualarmenv_is_the_same_environment() -> None:
     zero = Zero("pf_hold")
     zero.reset()
     assert zero.step(np.zeros(6)).reward == 0.0
+
+
+def test_without_dm_control_load_says_which_command_installs_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from dualarm_sim.errors import DualArmError
+
+    monkeypatch.setattr(suite, "_IMPORT_ERROR", ImportError("No module named 'dm_control'"))
+    with pytest.raises(DualArmError, match=r'pip install "dualarm-sim\[rl\]"'):
+        suite.load("pf_hold")
