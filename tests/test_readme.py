@@ -156,11 +156,12 @@ def test_verdict_table_names_every_verdict_and_quotes_its_tolerances() -> None:
 
 # ------------------------------------------------------------------------------ topics
 def _topic_fields(cell: str) -> list[tuple[str, int | None]]:
-    """(name, width or None) of each backticked field in a topic row's content cell."""
-    out = []
+    """(name, width or None) of each backticked field in a topic row's content cell, at its
+    first mention (a later mention inside another field's description is not a field)."""
+    out: dict[str, int | None] = {}
     for m in re.finditer(r"`([A-Za-z_0-9]+)`( \((\d+)\b)?", cell):
-        out.append((m.group(1), int(m.group(3)) if m.group(3) else None))
-    return out
+        out.setdefault(m.group(1), int(m.group(3)) if m.group(3) else None)
+    return list(out.items())
 
 
 @pytest.mark.parametrize(
