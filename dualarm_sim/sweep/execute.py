@@ -53,18 +53,17 @@ import io
 import json
 import os
 import platform
-import tempfile
 import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from dualarm_sim import paths
+import dualarm_sim.paths as paths
 from dualarm_sim.scenario import Scenario, ScenarioError, load_scenario, scenario_to_toml
 from dualarm_sim.sweep.grid import (
     GridAxis,
@@ -254,8 +253,9 @@ def _linearizer() -> Callable[[Scenario], Any] | None:
         except ModuleNotFoundError as err:
             if err.name != "dualarm_sim.linearize":
                 raise
-            linearize = None
-        _linearize = linearize
+            _linearize = None
+        else:
+            _linearize = linearize
     return _linearize
 
 
@@ -298,29 +298,28 @@ def pool_worker_init() -> None:
 def run_point(scenario: Scenario) -> dict[str, Any]:
     """Run one point and return its `RESULT_COLUMNS` (None where a value is unknown).
 
-    The run goes to a temporary directory that is removed afterwards. A point the build
+    The run is in memory (`dualarm_sim.run`, no sinks). A point the build
     refuses (ScenarioError: an unreachable target, a singular start) gets verdict and status
     "error"; one whose run raises anything else gets verdict "error" and status "failed" (a
     bug: kept in the table to be seen, rerun on resume). The reason goes in "error". A
     failing linearization keeps the run's results and puts its reason in "error".
     """
-    from dualarm_sim.runner import run
+    from dualarm_sim.api import run
 
     row: dict[str, Any] = dict.fromkeys(RESULT_COLUMNS)
     errors = []
     with _RUN_LOCK:
         t0 = time.perf_counter()  # not counting the wait for another thread's run
-        with tempfile.TemporaryDirectory(prefix="dualarm-sweep-") as tmp:
-            try:
-                summary = run(scenario, out_dir=Path(tmp) / "run").summary
-            except ScenarioError as err:  # the build refuses this point: a result
-                row.update(verdict=ERROR, status=ERROR)
-                errors.append(_one_line(err))
-            except Exception as err:  # a bug or a crash: shown, and rerun on resume
-                row.update(verdict=ERROR, status=FAILED)
-                errors.append(_one_line(err))
-            else:
-                row.update({key: summary.get(key) for key in SUMMARY_COLUMNS})
+        try:
+            summary = run(scenario).summary  # in memory: no sinks, nothing written
+        except ScenarioError as err:  # the build refuses this point: a result
+            row.update(verdict=ERROR, status=ERROR)
+            errors.append(_one_line(err))
+        except Exception as err:  # a bug or a crash: shown, and rerun on resume
+            row.update(verdict=ERROR, status=FAILED)
+            errors.append(_one_line(err))
+        else:
+            row.update({key: summary.get(key) for key in SUMMARY_COLUMNS})
         if row["status"] not in (ERROR, FAILED):
             try:
                 linearize = _linearizer()
@@ -391,6 +390,7 @@ def open_sweep_dir(
     rows it already holds by point id. Refuses (ScenarioError on "--out") a different sweep;
     appends to ``notes`` what a resumed sweep should know (the package source changed)."""
     sweep_dir = default_sweep_dir(plan.base.name) if out_dir is None else Path(out_dir)
+    paths.refuse_file_in_path(sweep_dir, "--out")
     header_path, table_path = sweep_dir / HEADER_NAME, sweep_dir / TABLE_NAME
     if not header_path.exists():
         if table_path.exists():
@@ -448,7 +448,7 @@ def open_sweep_dir(
 
 # ------------------------------------------------------------------------------- backends
 Task = tuple[Point, Scenario]
-Results = Iterator[tuple[Point, dict[str, Any]]]
+Results = Generator[tuple[Point, dict[str, Any]], None, None]
 
 
 def _run_inline(tasks: list[Task]) -> Results:
