@@ -22,6 +22,7 @@ from dualarm_sim.controllers.execution import (
 from dualarm_sim.controllers.references import References, Setpoint
 from dualarm_sim.controllers.sensing import SensorParams, SensorPipeline
 from dualarm_sim.kinematics import site_jacobian, solve_site_pose
+from dualarm_sim.native.backend import BackendError, CompiledStepper, choose_backend, compiled_scene
 from dualarm_sim.opspace import SIGMA_MIN_SINGULAR
 from dualarm_sim.scenario import Scenario, ScenarioError
 from dualarm_sim.scene import ArmHandles, Scene, SceneError, SceneParams, build_scene
@@ -42,15 +43,18 @@ class HomeFrames:
 
 @dataclass
 class RunSetup:
-    """A scenario made concrete: scene, controller, stepper, initial data."""
+    """A scenario made concrete: scene, controller, stepper, initial data, and the backend
+    that runs the law ("compiled" | "python") with the reason it was chosen (one line)."""
 
     scenario: Scenario
     scene: Scene
     home: HomeFrames
     controller: Controller
-    stepper: ContinuousStepper | SampledStepper
+    stepper: ContinuousStepper | SampledStepper | CompiledStepper
     data: mujoco.MjData
     n_steps: int
+    backend: str = "python"
+    backend_reason: str = ""
 
 
 def scene_params(scenario: Scenario) -> SceneParams:
@@ -217,8 +221,14 @@ def setup_run(scenario: Scenario) -> RunSetup:
         cls = controller_class(scenario.controller.strategy)
     except UnknownControllerError as err:
         raise ScenarioError("controller.strategy", str(err)) from None
-    controller = cls(scene, gains(scenario), refs)
     c, dt = scenario.controller, scenario.model.timestep
+    try:
+        choice = choose_backend(c.backend, cls, c.mode)
+        if choice.backend == "compiled":
+            scene = compiled_scene(scene, cls(scene, gains(scenario), refs), refs.at(0.0))
+    except (BackendError, ValueError) as err:
+        raise ScenarioError("controller.backend", str(err)) from None
+    controller = cls(scene, gains(scenario), refs)
     if c.mode == "continuous":
         if c.delay_ms > 0:
             raise ScenarioError(
@@ -226,7 +236,11 @@ def setup_run(scenario: Scenario) -> RunSetup:
                 'controller.delay_ms: a delay needs controller.mode = "sampled" '
                 "(the continuous law runs inside the step)",
             )
-        stepper: ContinuousStepper | SampledStepper = ContinuousStepper(controller)
+        stepper: ContinuousStepper | SampledStepper | CompiledStepper = (
+            CompiledStepper(controller, scene.model)
+            if choice.backend == "compiled"
+            else ContinuousStepper(controller)
+        )
     else:
         period = round(1.0 / (c.rate_hz * dt))
         delay = round(c.delay_ms * 1e-3 / dt)
@@ -236,4 +250,6 @@ def setup_run(scenario: Scenario) -> RunSetup:
         stepper = SampledStepper(controller, period_steps=period, delay_steps=delay, sensor=sensor)
     data = initial_data(scenario, scene)
     n_steps = round(scenario.run.duration / dt)
-    return RunSetup(scenario, scene, home, controller, stepper, data, n_steps)
+    return RunSetup(
+        scenario, scene, home, controller, stepper, data, n_steps, choice.backend, choice.reason
+    )

@@ -183,6 +183,8 @@ IGNORED: dict[str, str] = {
     "scenario": "the golden file's name",
     "sim_time_s": "steps * timestep, both compared",
     "wall_time_s": "wall clock: machine-dependent, never compared",
+    "backend": "which implementation ran the law; the backends agree (tests/test_native.py)",
+    "backend_reason": "why that backend ran (text)",
     "monitor_fields": "layout of the recording, not a result",
     "dualarm_sim_version": "recorded in the golden header; a difference is a warning",
     "mujoco_version": "recorded in the golden header; a difference is a warning",

@@ -16,7 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from dualarm_sim.scenario import DEFAULT_SCENARIO, ScenarioError, list_scenarios, load_scenario
+from dualarm_sim.scenario import (
+    DEFAULT_SCENARIO,
+    Scenario,
+    ScenarioError,
+    list_scenarios,
+    load_scenario,
+)
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -75,7 +81,30 @@ def cmd_info(args: argparse.Namespace) -> int:
             f"sigma_min(J) = {sv[-1]:.4f}, manipulability sqrt(det(J J^T)) = {np.prod(sv):.4g}, "
             f"torque limits {arm.torque_limit.tolist()} N m"
         )
+    out.print(f"  controller backend: {_backend_line(scenario)}")
     return EXIT_OK
+
+
+def _backend_line(scenario: Scenario) -> str:
+    """Which backend a run of ``scenario`` would use and why (native/backend.py)."""
+    from dualarm_sim.controllers import UnknownControllerError, controller_class
+    from dualarm_sim.native import plugin_status
+    from dualarm_sim.native.backend import compiled_unavailable
+
+    status = plugin_status()
+    library = f"library {status.path}" if status.loaded else f"library unavailable: {status.reason}"
+    c = scenario.controller
+    try:
+        why_not = compiled_unavailable(controller_class(c.strategy), c.mode)
+    except UnknownControllerError as err:
+        return f"none ({err}); {library}"
+    if c.backend == "python":
+        return f'python (controller.backend = "python"); {library}'
+    if why_not is None:
+        return f"compiled (controller.backend = {c.backend!r}); {library}"
+    if c.backend == "compiled":
+        return f'unavailable: controller.backend = "compiled" refused: {why_not}'
+    return f"python (auto: {why_not}); {library}"
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -170,7 +199,10 @@ def _mcap_path(target: str) -> Path:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Rebuild a Rerun recording from a run's MCAP alone (complete or from a killed run)."""
+    from dualarm_sim.native import load_plugin
     from dualarm_sim.recording.replay import replay_to_rerun
+
+    load_plugin()  # a compiled run's model.xml names the law plugin: load it before compiling
 
     mcap = _mcap_path(args.run)
     if not args.spawn and args.save is None:

@@ -129,6 +129,15 @@ class DualArmEnv(dm_env.Environment):
         if control_steps < 1:
             raise ValueError(f"control_steps must be an int >= 1, got {control_steps}")
         self.control_steps = int(control_steps)
+        # The env writes the arms' torques from Python every step (the policy's wrench), so
+        # the law must not also run inside the model: the python backend's plain motors.
+        if scenario.controller.backend == "compiled":
+            raise ScenarioError(
+                "controller.backend",
+                "controller.backend: DualArmEnv drives the arms from Python (the policy's "
+                'wrench each step); use "python" or "auto"',
+            )
+        scenario = _with_overrides(scenario, ['controller.backend="python"'])
         self.setup: RunSetup = setup_run(scenario)
         stepper = self.setup.stepper
         if getattr(stepper, "sensor", None) is not None:

@@ -186,7 +186,9 @@ def run(
     wall = 0.0
     try:
         # Sampled mode runs with no callback installed: a foreign one would overwrite the hold.
-        with control_callback(setup.controller if stepper.mode == "continuous" else None):
+        # The compiled backend's law is inside the model (an engine plugin): no callback.
+        in_step = stepper.mode == "continuous" and setup.backend == "python"
+        with control_callback(setup.controller if in_step else None):
             observe(0)
             t0 = time.perf_counter()
             for k in range(setup.n_steps):
@@ -266,6 +268,8 @@ def _summary(
         "status": status,
         "strategy": sc.controller.strategy,
         "mode": sc.controller.mode,
+        "backend": setup.backend,
+        "backend_reason": setup.backend_reason,
         "integrator": sc.model.integrator,
         "timestep": sc.model.timestep,
         "steps": steps,

@@ -320,6 +320,9 @@ class ControllerConfig(_Record):
     registry, not here). mode: "continuous" (evaluated inside every integrator stage) |
     "sampled" (zero-order hold at rate_hz [Hz] > 0, output delayed by delay_ms [ms] >= 0; the
     period and the delay must be integer multiples of model.timestep).
+    backend: "compiled" (the law as a MuJoCo engine plugin, dualarm_sim/native/: PP and PF in
+    continuous mode) | "python" (the reference, and every third-party plugin) | "auto"
+    (compiled when the library loads and the run can use it, else python).
     Sensor chain of a sampled controller (controllers/sensing.py; each needs mode = "sampled"),
     applied to the sensed wrench F_s the law uses, once per control sample, in this order:
     sensor_noise_N [N] >= 0 and sensor_noise_Nm [N m] >= 0: std of zero-mean Gaussian noise on
@@ -340,6 +343,7 @@ class ControllerConfig(_Record):
     _path: ClassVar[str] = "controller"
     strategy: str = _f("pp", _IDENTIFIER)
     mode: str = _f("continuous", _choice("continuous", "sampled"))
+    backend: str = _f("auto", _choice("auto", "compiled", "python"))
     rate_hz: float = _f(1000.0, _Num("Hz", 0.0, open_lo=True))
     delay_ms: float = _f(0.0, _Num("ms", 0.0))
     sensor_noise_N: float = _f(0.0, _Num("N", 0.0))

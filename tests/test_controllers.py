@@ -113,7 +113,9 @@ def test_third_party_plugin_is_usable_by_strategy(third_party_plugin, tmp_path: 
     assert len(calls) == 4 * 200
     assert type(mirror.setup.controller).__name__ == "Mirror"
     assert mirror.summary["strategy"] == "mirror" and mirror.summary["status"] == "completed"
-    pp = run(scenario("pp_hold", *over), out_dir=tmp_path / "p")
+    # third-party plugins run on the python backend; bit for bit against the same backend
+    assert mirror.setup.backend == "python"
+    pp = run(scenario("pp_hold", *over, "controller.backend=python"), out_dir=tmp_path / "p")
     assert final_state(mirror) == final_state(pp)
     assert mirror.summary["final_sensor_force_N"] == pp.summary["final_sensor_force_N"]
 
@@ -313,9 +315,13 @@ def test_sampled_every_step_is_the_split_step_and_the_continuous_law(
     assert isinstance(r.setup.stepper, SampledStepper) and r.setup.stepper.period_steps == 1
     assert final_state(r) == _state(_manual(s, _split_step))
     cont = run(
-        scenario("pp_hold", "run.duration=0.2", f'model.integrator="{integrator}"'),
+        # bit for bit against the same (python) law; tests/test_native.py ties the backends
+        scenario(
+            "pp_hold", "run.duration=0.2", f'model.integrator="{integrator}"',
+            "controller.backend=python",
+        ),
         out_dir=tmp_path / "c",
-    )
+    )  # fmt: skip
     assert isinstance(cont.setup.stepper, ContinuousStepper)
     assert final_state(cont) == final_state(r)
 
@@ -397,7 +403,10 @@ class _Probe:
 
         def step(model, data, k):
             inner(model, data, k)
-            self.steps.append((d.qfrc_actuator.copy(), d.ctrl.copy(), d.qfrc_gravcomp.copy()))
+            # the commanded torque: actuator_force (= ctrl for the python backend's motors,
+            # the law plugin's output on the compiled backend), before the joint clamp
+            force = d.actuator_force.copy()
+            self.steps.append((d.qfrc_actuator.copy(), force, d.qfrc_gravcomp.copy()))
 
         stepper.step = step
 
@@ -447,10 +456,10 @@ def test_torque_limits_are_honoured_and_saturation_counted(tmp_path: Path) -> No
     assert r.summary["status"] == "completed" and probe.status == "completed"
     assert len(probe.steps) == r.setup.n_steps == 300 and len(probe.rows) == 301
     commanded_over = 0
-    for qfrc, ctrl, grav in probe.steps:
+    for qfrc, force, grav in probe.steps:
         total = grav.copy()
         for arm in scene.arms:
-            total[arm.dof_adr] += ctrl[arm.ctrl_adr]
+            total[arm.dof_adr] += force[arm.actuator_ids]
         commanded_over += bool(np.any(np.abs(total) > limit))
         assert np.all(np.abs(qfrc) <= limit)
         np.testing.assert_allclose(qfrc, np.clip(total, -limit, limit), rtol=0, atol=1e-9)

@@ -162,12 +162,14 @@ class Controller:
 
 
 def saturation(model: mujoco.MjModel, data: mujoco.MjData, scene: Scene) -> np.ndarray:
-    """Per-joint saturation flags (nv,) bool: |ctrl + gravity compensation| > torque limit.
+    """Per-joint saturation flags (nv,) bool: |commanded + gravity compensation| > limit.
 
+    The commanded torque is the arms' actuator force before the joint clamp: ctrl for the
+    python backend's motors (gear 1), the law plugin's output on the compiled backend.
     Valid after the actuation stage (e.g. after mj_forward or inside mj_step's last forward).
     """
     flags = np.zeros(model.nv, dtype=bool)
     for arm in scene.arms:
-        total = data.ctrl[arm.ctrl_adr] + data.qfrc_gravcomp[arm.dof_adr]
+        total = data.actuator_force[arm.actuator_ids] + data.qfrc_gravcomp[arm.dof_adr]
         flags[arm.dof_adr] = np.abs(total) > arm.torque_limit
     return flags

@@ -16,6 +16,7 @@ from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.kinematics import solve_site_pose
 from dualarm_sim.linearize.results import Equilibrium
 from dualarm_sim.linearize.state import _dof_names, _qpos_diff, _tangent, _tool_jacobian
+from dualarm_sim.native.backend import write_setpoint
 from dualarm_sim.rotation import rotation_vector
 
 NEWTON_EPS = 1e-6  # [rad] central-difference step of d qacc / d q
@@ -146,8 +147,13 @@ def find_equilibrium(setup: RunSetup, q_start: np.ndarray | None = None) -> Equi
     act0 = setup.data.act.copy()
     q = _ik_guess(setup) if q_start is None else np.asarray(q_start, dtype=float).copy()
     stages, iterations = 0, 0
+
+    def use(sp: Setpoint) -> None:  # the Python law reads ctl's; the compiled one data's
+        ctl.setpoint = sp
+        write_setpoint(model, data, sp)
+
     with control_callback(ctl):
-        ctl.setpoint = final
+        use(final)
         result = _newton(setup, data, q, act0, tol=NEWTON_STEP_TOL, max_iter=NEWTON_MAX_ITER)
         iterations += result.iterations
         if not result.converged:
@@ -159,14 +165,14 @@ def find_equilibrium(setup: RunSetup, q_start: np.ndarray | None = None) -> Equi
             q, lam, dlam = scene.q_home.copy(), 0.0, 0.25
             while lam < 1.0 and dlam >= CONTINUATION_MIN_STEP:
                 target = min(1.0, lam + dlam)
-                ctl.setpoint = _blend(rest, final, target)
+                use(_blend(rest, final, target))
                 trial = _newton(setup, data, q, act0, tol=1e-8, max_iter=8)
                 iterations += trial.iterations
                 if trial.converged:
                     q, lam, dlam, stages = trial.q, target, 2 * dlam, stages + 1
                 else:
                     dlam /= 2
-            ctl.setpoint = final
+            use(final)
             result = _newton(setup, data, q, act0, tol=NEWTON_STEP_TOL, max_iter=NEWTON_MAX_ITER)
             iterations += result.iterations
             result.converged = result.converged and lam >= 1.0
@@ -214,6 +220,7 @@ def _rest_data(setup: RunSetup, q: np.ndarray) -> mujoco.MjData:
     data.qpos[:] = q
     data.qvel[:] = 0.0
     data.act[:] = setup.data.act
+    write_setpoint(model, data, setup.controller.setpoint)
     with control_callback(setup.controller):
         mujoco.mj_forward(model, data)  # ctrl = the law at rest (continuous mode uses it)
     return data

@@ -1,0 +1,168 @@
+"""Which backend runs a controller, and the compiled one's binding to a model and its data.
+
+The compiled backend runs PP and PF (the shipped classes themselves, not subclasses, whose
+``law`` may differ) in continuous mode. The law runs inside mj_step as the actuator plugin of
+src/law_plugin.c, with no Python callback; the Python controller object stays the reference
+that the energy monitor evaluates. The setpoint lives in the plugin's state (``plugin_state``,
+so mj_getState/mj_setState carry it); the plugin resets it to the configured initial setpoint
+on every mj_resetData, and `CompiledStepper` rewrites the active one at step boundaries.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from dualarm_sim.controllers.base import Controller
+from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.position_force import PositionForce
+from dualarm_sim.controllers.position_position import PositionPosition
+from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.native.loader import load_plugin
+from dualarm_sim.native.mjcf import INSTANCE_NAME, flat_setpoint, law_config, with_law_plugin
+from dualarm_sim.scene import Scene
+
+BACKENDS = ("auto", "compiled", "python")
+#: controller classes with a compiled law, and the plugin's name for it
+COMPILED_LAWS: dict[type[Controller], str] = {PositionPosition: "pp", PositionForce: "pf"}
+
+_noticed: set[str] = set()
+
+
+class BackendError(ValueError):
+    """``backend = "compiled"`` was asked for and cannot be had; str() is one line."""
+
+
+@dataclass(frozen=True)
+class BackendChoice:
+    """The backend a run uses ("compiled" | "python") and why, one line."""
+
+    backend: str
+    reason: str
+
+
+def compiled_unavailable(controller_cls: type[Controller], mode: str) -> str | None:
+    """Why the compiled backend cannot run this controller in this mode, or None."""
+    if controller_cls not in COMPILED_LAWS:
+        return (
+            f"controller {controller_cls.__name__} has no compiled law "
+            "(third-party plugins run on the python backend)"
+        )
+    if mode != "continuous":
+        return "the compiled law runs continuous mode only (sampled mode runs on python)"
+    status = load_plugin()
+    return None if status.loaded else status.reason
+
+
+def choose_backend(requested: str, controller_cls: type[Controller], mode: str) -> BackendChoice:
+    """Resolve ``controller.backend``; "auto" falls back to python with a one-line notice on
+    stderr (once per process and reason) when the library itself is unavailable.
+
+    Raises BackendError when "compiled" is requested and unavailable.
+    """
+    if requested == "python":
+        return BackendChoice("python", 'controller.backend = "python"')
+    why_not = compiled_unavailable(controller_cls, mode)
+    if why_not is None:
+        return BackendChoice("compiled", f"compiled law library loaded ({requested})")
+    if requested == "compiled":
+        raise BackendError(f'controller.backend: "compiled" is unavailable: {why_not}')
+    if not load_plugin().loaded and why_not not in _noticed:
+        _noticed.add(why_not)
+        print(f"dualarm: controller.backend auto -> python: {why_not}", file=sys.stderr)
+    return BackendChoice("python", f"auto: {why_not}")
+
+
+def compiled_scene(scene: Scene, controller: Controller, setpoint: Setpoint) -> Scene:
+    """The scene with the arms' actuators driven by the law plugin configured for
+    ``controller`` (its gains and class), starting from ``setpoint``.
+
+    Raises ValueError (one line, MuJoCo's compiler message) for a configuration the plugin
+    refuses.
+    """
+    m = scene.model
+    names = [m.actuator(int(i)).name for arm in scene.arms for i in arm.actuator_ids]
+    sites = (
+        m.site(scene.leader.tool_site).name,
+        m.site(scene.follower.tool_site).name,
+        m.site(scene.grasp_site).name,
+    )
+    config = law_config(
+        COMPILED_LAWS[type(controller)],
+        controller.gains,
+        ks=scene.params.ks,
+        kr=scene.params.kr,
+        sites=sites,
+        setpoint=setpoint,
+    )
+    xml = with_law_plugin(scene.xml, config, names)
+    model = compile_model(xml)
+    for arm in scene.arms:  # same elements in the same order: every handle still holds
+        for i in arm.actuator_ids:
+            if model.actuator(int(i)).name != m.actuator(int(i)).name:
+                raise ValueError("the plugin MJCF reordered the actuators")
+    return dataclasses.replace(scene, model=model, xml=xml)
+
+
+def compile_model(xml: str) -> mujoco.MjModel:
+    """Compile MJCF that may name the law plugin (loads the library first). ValueError with
+    MuJoCo's message on one line if it does not compile."""
+    load_plugin()
+    try:
+        # compiling with a Python control callback installed fails (build.setup_run)
+        with control_callback(None):
+            return mujoco.MjModel.from_xml_string(xml)
+    except ValueError as err:
+        raise ValueError(" ".join(str(err).split())) from None
+
+
+def write_setpoint(model: mujoco.MjModel, data: mujoco.MjData, setpoint: Setpoint) -> None:
+    """Make ``setpoint`` the one the compiled law acts on in ``data`` (its plugin state).
+
+    A no-op for a model without the law plugin (the python backend reads the controller's
+    own ``setpoint``), so tools that move the setpoint can call it on either backend.
+    """
+    instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
+    if instance >= 0:
+        adr = int(model.plugin_stateadr[instance])
+        data.plugin_state[adr : adr + int(model.plugin_statenum[instance])] = flat_setpoint(
+            setpoint
+        )
+
+
+class CompiledStepper:
+    """Continuous mode on the compiled backend: the plugin computes the law inside mj_step.
+
+    At step boundaries it writes the controller's active setpoint (``set_time``'s) into the
+    plugin state when it changed, and at step 0 (a reset may have restored the initial one).
+    """
+
+    mode = "continuous"
+
+    def __init__(self, controller: Controller, model: mujoco.MjModel) -> None:
+        self.controller = controller
+        instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
+        if instance < 0:
+            raise ValueError(f"the model has no plugin instance {INSTANCE_NAME!r}")
+        adr = int(model.plugin_stateadr[instance])
+        self._state = slice(adr, adr + int(model.plugin_statenum[instance]))
+        self._written: Setpoint | None = None
+
+    def write_setpoint(self, data: mujoco.MjData, setpoint: Setpoint) -> None:
+        """Make ``setpoint`` the one the plugin acts on in ``data``."""
+        data.plugin_state[self._state] = flat_setpoint(setpoint)
+        self._written = setpoint
+
+    def setpoint_in(self, data: mujoco.MjData) -> np.ndarray:
+        """The setpoint the plugin acts on in ``data``, (30,) (mjcf.flat_setpoint layout)."""
+        return data.plugin_state[self._state].copy()
+
+    def step(self, model: mujoco.MjModel, data: mujoco.MjData, k: int) -> None:
+        """Advance physics step k (0-based)."""
+        if k == 0 or self.controller.setpoint is not self._written:
+            self.write_setpoint(data, self.controller.setpoint)
+        mujoco.mj_step(model, data)

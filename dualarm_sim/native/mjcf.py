@@ -1,0 +1,101 @@
+"""MJCF wiring of the compiled law: which config the plugin instance gets, which actuators.
+
+`with_law_plugin` declares ``<extension><plugin plugin="dualarm.law"><instance name="law">``
+with one ``<config key value>`` per parameter and turns each named ``<general>`` joint actuator
+into ``<plugin instance="law" joint=...>`` (same name, class, joint and order, so actuator ids
+and the arms' handles are unchanged). The plugin then writes those actuators' force; MuJoCo
+adds the actuator-routed gravity compensation and clamps the total by actuatorfrcrange,
+exactly as for the motors the Python callback drives. Numbers are written with repr(), so the
+written model.xml carries every bit and compiles to the model that ran.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from dualarm_sim.controllers.base import Gains
+from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.native.loader import PLUGIN_NAME
+
+INSTANCE_NAME = "law"
+SETPOINT_SIZE = 30  # p_1d (3), R_1d (9), p_2d (3), R_2d (9), F_d (6): law_core.h
+
+
+def _fmt(values: object) -> str:
+    return " ".join(repr(float(v)) for v in np.atleast_1d(np.asarray(values, dtype=float)))
+
+
+def flat_setpoint(sp: Setpoint) -> np.ndarray:
+    """A setpoint as the plugin stores it, (30,): p_1d, R_1d (row-major), p_2d, R_2d, F_d."""
+    return np.concatenate([sp.p_1d, sp.R_1d.ravel(), sp.p_2d, sp.R_2d.ravel(), sp.F_d])
+
+
+def law_config(
+    strategy: str,
+    gains: Gains,
+    *,
+    ks: float,
+    kr: float,
+    sites: tuple[str, str, str],
+    setpoint: Setpoint,
+) -> dict[str, str]:
+    """The plugin's configuration: strategy "pp" | "pf", gains (controllers/base.py Gains),
+    sensor stiffnesses ks [N/m], kr [N m/rad], site names (leader tool, follower tool, load
+    grasp) and the setpoint it starts from (and returns to on every reset)."""
+    return {
+        "strategy": strategy,
+        "kp": _fmt(gains.kp),
+        "kv": _fmt(gains.kv),
+        "kp_rot": _fmt(gains.kp_rot),
+        "kv_rot": _fmt(gains.kv_rot),
+        "kf": _fmt(gains.kf),
+        "follower_kv": _fmt(gains.follower_kv),
+        "follower_kv_rot": _fmt(gains.follower_kv_rot),
+        "joint_power_injection": _fmt(gains.joint_power_injection),
+        "ks": _fmt(ks),
+        "kr": _fmt(kr),
+        "leader_site": sites[0],
+        "follower_site": sites[1],
+        "grasp_site": sites[2],
+        "setpoint": _fmt(flat_setpoint(setpoint)),
+    }
+
+
+def with_law_plugin(xml: str, config: Mapping[str, str], actuators: Sequence[str]) -> str:
+    """``xml`` with the law plugin declared (``config``) and driving the named actuators.
+
+    Raises ValueError naming an actuator that is not a ``<general>`` joint actuator of xml.
+    """
+    root = ET.fromstring(xml)
+    extension = root.find("extension")
+    if extension is None:
+        extension = ET.Element("extension")
+        root.insert(1, extension)  # after <compiler>: declared before anything uses it
+    plugin = ET.SubElement(extension, "plugin", plugin=PLUGIN_NAME)
+    instance = ET.SubElement(plugin, "instance", name=INSTANCE_NAME)
+    for key, value in config.items():
+        ET.SubElement(instance, "config", key=key, value=value)
+    section = root.find("actuator")
+    wanted = set(actuators)
+    found: set[str] = set()
+    if section is not None:
+        for element in section:
+            name = element.get("name", "")
+            if name not in wanted:
+                continue
+            if element.tag != "general" or element.get("joint") is None:
+                raise ValueError(f"actuator {name!r} is not a joint <general> actuator")
+            attrib = {k: v for k, v in element.attrib.items() if k in ("name", "class", "joint")}
+            element.clear()
+            element.tag = "plugin"
+            element.attrib.update(attrib)
+            element.set("instance", INSTANCE_NAME)
+            found.add(name)
+    missing = sorted(wanted - found)
+    if missing:
+        raise ValueError(f"no such actuator(s) in the model: {', '.join(missing)}")
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode")

@@ -1,0 +1,321 @@
+"""The compiled backend (dualarm_sim/native): the engine-plugin law agrees with the Python
+reference on random states and on every shipped continuous scenario, linearises and rolls out
+like it, is configured from the MJCF with clear refusals, and falls back when missing.
+
+Tolerances: the two backends evaluate the same ~300 floating-point operations in different
+orders (numpy's einsum against C loops), so control outputs agree to round-off (~1e-15
+relative); 1e-12 relative leaves margin and still catches any wrong term (a missing term is
+>= 1e-6 relative here). Trajectories: round-off amplified by the closed loop over 0.3-0.5 s
+stays ~1e-13 relative; 1e-9 (the issue's bound) is four decades below a real change.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+from mujoco import rollout
+
+from dualarm_sim.build import setup_run
+from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.linearize import linearize
+from dualarm_sim.native import loader
+from dualarm_sim.native.backend import CompiledStepper, compile_model
+from dualarm_sim.native.mjcf import flat_setpoint
+from dualarm_sim.runner import run
+from dualarm_sim.scenario import ScenarioError, list_scenarios, load_scenario
+
+SHIPPED = [name for name, _ in list_scenarios()]
+REL_OUTPUT = 1e-12  # see the module docstring
+REL_TRAJECTORY = 1e-9
+# Shortened shipped scenarios with their events inside the run (as tests/test_runner.py).
+SHORT: dict[str, tuple[str, ...]] = {
+    "pf_force_step": ("controller.force_steps=[{t = 0.15, force = 20.0}]",),
+    "pp_step": ("targets.steps=[{t = 0.15, offset = [0.0, 0.0, 0.05]}]",),
+    "pf_stiff_sensor": ("run.duration=0.06",),  # 0.2 ms steps: 300 of them
+}
+
+
+def _pair(name: str, *extra: str):
+    """setup_run of the same scenario on both backends (python, compiled)."""
+    over = ["run.duration=0.3", *SHORT.get(name, ()), *extra]
+    return tuple(
+        setup_run(load_scenario(name, [*over, f"controller.backend={b}"]))
+        for b in ("python", "compiled")
+    )
+
+
+def _random_setpoint(rng: np.random.Generator, sp: Setpoint) -> Setpoint:
+    def rot(R: np.ndarray) -> np.ndarray:  # R turned by a random ~0.35 rad (Rodrigues)
+        w = rng.normal(0, 0.2, 3)
+        theta = float(np.linalg.norm(w))
+        k = w / theta
+        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        return (np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K) @ R
+
+    return Setpoint(
+        p_1d=sp.p_1d + rng.normal(0, 0.02, 3),
+        R_1d=rot(sp.R_1d),
+        p_2d=sp.p_2d + rng.normal(0, 0.02, 3),
+        R_2d=rot(sp.R_2d),
+        F_d=rng.normal(0, 10, 6),
+    )
+
+
+@pytest.mark.parametrize(
+    ("strategy", "extra"),
+    [
+        ("pp", ()),
+        ("pf", ("controller.follower_kv=20", "controller.follower_kv_rot=2")),
+        ("pp", ("testing.joint_power_injection=0.5", "controller.kp=[800, 900, 1000]")),
+        ("pf", ("controller.kf=[0.5, 1.0, 2.0]",)),
+    ],
+)
+def test_control_outputs_agree_on_random_states(strategy: str, extra: tuple[str, ...]) -> None:
+    """tau from the plugin (actuator_force after mj_forward) equals Controller.evaluate's on
+    100 seeded random states and setpoints, to REL_OUTPUT relative."""
+    py, cc = _pair("pp_hold", f"controller.strategy={strategy}", *extra)
+    assert (py.backend, cc.backend) == ("python", "compiled")
+    rng = np.random.default_rng(10)
+    mp, mc = py.scene.model, cc.scene.model
+    dp, dc = mujoco.MjData(mp), mujoco.MjData(mc)
+    assert isinstance(cc.stepper, CompiledStepper)
+    act = np.concatenate([a.actuator_ids for a in cc.scene.arms])
+    dof = np.concatenate([a.dof_adr for a in cc.scene.arms])
+    worst = 0.0
+    for _ in range(100):
+        qpos = cc.scene.q_home + rng.normal(0, 0.15, mc.nq)
+        qvel = rng.normal(0, 0.5, mc.nv)
+        sp = _random_setpoint(rng, cc.controller.setpoint)
+        for d in (dp, dc):
+            d.qpos[:], d.qvel[:] = qpos, qvel
+        cc.stepper.write_setpoint(dc, sp)
+        mujoco.mj_forward(mc, dc)
+        mujoco.mj_fwdPosition(mp, dp)
+        mujoco.mj_fwdVelocity(mp, dp)
+        tau = py.controller.evaluate(mp, dp, sp).tau
+        compiled = dc.actuator_force[act]
+        err = np.max(np.abs(compiled - tau[dof])) / np.max(np.abs(tau))
+        worst = max(worst, err)
+    assert worst <= REL_OUTPUT, worst
+
+
+def test_reset_restores_the_configured_setpoint() -> None:
+    """mj_resetData (which zeroes userdata) puts the plugin state back to the initial setpoint;
+    mj_getState/mj_setState carry the active one."""
+    _, cc = _pair("pp_step")
+    m, d = cc.scene.model, cc.data
+    first = flat_setpoint(cc.controller.references.setpoints[0])
+    np.testing.assert_array_equal(cc.stepper.setpoint_in(d), first)
+    later = cc.controller.references.setpoints[1]
+    cc.stepper.write_setpoint(d, later)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state = np.zeros(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, state, spec)
+    mujoco.mj_resetData(m, d)
+    np.testing.assert_array_equal(cc.stepper.setpoint_in(d), first)
+    mujoco.mj_setState(m, d, state, spec)
+    np.testing.assert_array_equal(cc.stepper.setpoint_in(d), flat_setpoint(later))
+
+
+def _metrics(summary: dict) -> dict[str, float]:
+    out = {}
+    for key, value in summary.items():
+        if key in ("wall_time_s", "backend", "backend_reason"):
+            continue
+        if isinstance(value, bool | str) or value is None:
+            out[key] = value
+        elif isinstance(value, int | float):
+            out[key] = float(value)
+        elif isinstance(value, list) and all(isinstance(v, float) for v in value):
+            out.update({f"{key}.{i}": v for i, v in enumerate(value)})
+        elif isinstance(value, dict):
+            out.update({f"{key}.{k}": v for k, v in value.items()})
+    return out
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_scenario_runs_alike_on_both_backends(name: str, tmp_path) -> None:
+    """Every shipped scenario, shortened: trajectories (the monitor's qpos, qvel) and summary
+    metrics agree to REL_TRAJECTORY (relative to each series' scale). Sampled ones have no
+    compiled law yet: auto picks python for them and says why."""
+    scenario = load_scenario(name, ["run.duration=0.3", *SHORT.get(name, ())])
+    if scenario.controller.mode == "sampled":
+        setup = setup_run(scenario)
+        assert setup.backend == "python" and "sampled" in setup.backend_reason
+        with pytest.raises(ScenarioError, match=r"controller\.backend.*sampled"):
+            setup_run(load_scenario(name, ['controller.backend="compiled"']))
+        return
+    results = {}
+    for b in ("python", "compiled"):
+        over = ["run.duration=0.3", *SHORT.get(name, ()), f"controller.backend={b}"]
+        s = load_scenario(name, over)
+        results[b] = run(s, out_dir=tmp_path / b)
+        assert results[b].summary["backend"] == b
+    mp, mc = results["python"].monitor, results["compiled"].monitor
+    for series in ("qpos", "qvel", "W", "tau"):
+        a, b = getattr(mp, series), getattr(mc, series)
+        scale = np.max(np.abs(a))
+        assert np.max(np.abs(a - b)) <= REL_TRAJECTORY * scale, series
+    sp, sc = _metrics(results["python"].summary), _metrics(results["compiled"].summary)
+    assert sp.keys() == sc.keys()
+    for key, a in sp.items():
+        b = sc[key]
+        if isinstance(a, float) and isinstance(b, float):
+            # absolute floor: metrics that are round-off at rest (V ~ 1e-13 J, errors ~1e-10)
+            assert abs(a - b) <= REL_TRAJECTORY * max(abs(a), abs(b)) + 1e-12, key
+        else:
+            assert a == b, key
+
+
+def test_transition_fd_of_the_compiled_loop_equals_the_python_one() -> None:
+    """mjd_transitionFD (implicitfast; it refuses RK4) of the closed loop: the plugin inside
+    the step against the Python control callback. Same eps (1e-6): the round-off difference
+    of tau (~1e-15) divided by eps bounds the difference, ~1e-9 of A's scale; 1e-7 allowed."""
+    py, cc = _pair("pf_hold", "model.integrator=implicitfast")
+    A = {}
+    for setup in (py, cc):
+        m, d = setup.scene.model, setup.data
+        nx = 2 * m.nv + m.na
+        A[setup.backend] = np.zeros((nx, nx))
+        callback = setup.controller if setup.backend == "python" else None
+        with control_callback(callback):
+            mujoco.mjd_transitionFD(m, d, 1e-6, 1, A[setup.backend], None, None, None)
+    scale = np.max(np.abs(A["python"]))
+    assert np.max(np.abs(A["python"] - A["compiled"])) <= 1e-7 * scale
+    # and the law is in it: without the law, A differs at the percent level
+    m = py.scene.model
+    A_open = np.zeros_like(A["python"])
+    with control_callback(None):
+        mujoco.mjd_transitionFD(m, py.data, 1e-6, 1, A_open, None, None, None)
+    assert np.max(np.abs(A_open - A["compiled"])) > 1e-3 * scale
+
+
+def test_rollout_two_threads_is_bit_identical_to_sequential_stepping() -> None:
+    """mujoco.rollout over 3 initial states x 3 models with different gains (the plugin
+    re-reads its config per model, though one MjData per thread steps them all), on 2
+    threads: bit-identical (==) to mj_step in a Python loop."""
+    setups = [
+        setup_run(load_scenario("pp_hold", [f"controller.kp={kp}", "controller.backend=compiled"]))
+        for kp in (500.0, 1000.0, 2000.0)
+    ]
+    models = [s.scene.model for s in setups]
+    m0, d0 = models[0], setups[0].data
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    rng = np.random.default_rng(3)
+    states = []
+    for _ in range(3):
+        d = mujoco.MjData(m0)
+        mujoco.mj_copyData(d, m0, d0)
+        d.qvel[:] = rng.normal(0, 0.3, m0.nv)
+        s = np.zeros(mujoco.mj_stateSize(m0, spec))
+        mujoco.mj_getState(m0, d, s, spec)
+        states.append(s)
+    x0 = np.array(states * 3)  # 9 rollouts: model i with every initial state
+    ms = [m for m in models for _ in range(3)]
+    nstep = 40
+    datas = [mujoco.MjData(m0) for _ in range(2)]
+    got, _ = rollout.rollout(ms, datas, x0, nstep=nstep)
+    for i, (m, s) in enumerate(zip(ms, x0, strict=True)):
+        d = mujoco.MjData(m)
+        mujoco.mj_setState(m, d, s, spec)
+        expected = np.zeros((nstep, s.size))
+        for k in range(nstep):
+            mujoco.mj_step(m, d)
+            mujoco.mj_getState(m, d, expected[k], spec)
+        np.testing.assert_array_equal(got[i], expected)
+    # the gains matter: the three models' trajectories differ
+    assert not np.array_equal(got[0], got[3]) and not np.array_equal(got[3], got[6])
+
+
+def test_saturation_is_the_same_on_both_backends(tmp_path) -> None:
+    """With torque limits at 5 % the clamp acts on law + gravity compensation alike."""
+    results = {
+        b: run(
+            load_scenario(
+                "pp_step",
+                ["run.duration=0.2", "model.torque_limit_scale=0.05", f"controller.backend={b}",
+                 "targets.steps=[{t = 0.05, offset = [0.0, 0.0, 0.05]}]"],
+            ),
+            out_dir=tmp_path / b,
+        )
+        for b in ("python", "compiled")
+    }  # fmt: skip
+    sat = {b: r.summary["saturated_steps"] for b, r in results.items()}
+    assert sat["python"] == sat["compiled"] > 0
+    np.testing.assert_array_equal(
+        results["python"].monitor.saturated_joint, results["compiled"].monitor.saturated_joint
+    )
+
+
+def _model_with(config_edit: tuple[str, str]) -> str:
+    _, cc = _pair("pp_hold")
+    old, new = config_edit
+    assert old in cc.scene.xml
+    return cc.scene.xml.replace(old, new, 1)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (('value="load/grasp"', 'value="load/nowhere"'), "unknown site 'load/nowhere'"),
+        (('key="kp" value="1000.0 1000.0 1000.0"', 'key="kp" value="1000.0 1000.0"'),
+         "config 'kp' must hold 3 numbers"),
+        (('key="strategy" value="pp"', 'key="strategy" value="pq"'), "'pp' or 'pf'"),
+        (('key="ks"', 'key="stiffness"'), "stiffness"),
+    ],
+)  # fmt: skip
+def test_bad_plugin_config_is_a_clear_error(edit: tuple[str, str], message: str) -> None:
+    """A bad <config> is a one-line ValueError from compiling, never a crash."""
+    with pytest.raises(ValueError, match=message) as err:
+        compile_model(_model_with(edit))
+    assert "\n" not in str(err.value)
+
+
+def test_missing_library_falls_back_and_compiled_is_refused(tmp_path, monkeypatch, capsys):
+    """Loader pointed at a missing library: auto runs python with a one-line notice, and
+    backend = "compiled" is a ScenarioError naming the field; the CLI exits 2, one line."""
+    missing = tmp_path / "libnothing.so"
+    monkeypatch.setenv(loader.ENV_OVERRIDE, str(missing))
+    loader._forget_for_tests()
+    try:
+        setup = setup_run(load_scenario("pp_hold", ["run.duration=0.01"]))
+        assert setup.backend == "python" and "not built" in setup.backend_reason
+        notice = capsys.readouterr().err.strip().splitlines()
+        assert len(notice) == 1 and "auto -> python" in notice[0] and str(missing) in notice[0]
+        with pytest.raises(ScenarioError, match="unavailable") as err:
+            setup_run(load_scenario("pp_hold", ["controller.backend=compiled"]))
+        assert err.value.field == "controller.backend"
+    finally:
+        monkeypatch.delenv(loader.ENV_OVERRIDE)
+        loader._forget_for_tests()
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "dualarm_sim.cli", "run", "pp_hold", "--out", str(out),
+         "--set", "controller.backend=compiled", "--set", "run.duration=0.01"],
+        env={**__import__("os").environ, loader.ENV_OVERRIDE: str(missing)},
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "controller.backend" in proc.stderr
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize(
+    "name", [n for n in SHIPPED if load_scenario(n).controller.mode != "sampled"]
+)
+def test_linearize_gives_the_same_verdict_on_both_backends(name: str) -> None:
+    """`linearize` on each shipped continuous scenario (sampled ones have no compiled law):
+    same verdict; spectral radius to 1e-6 relative (the closed-loop Jacobians differ by the
+    backends' round-off over the FD step, ~1e-9 relative)."""
+    lin = {
+        b: linearize(name, [f"controller.backend={b}"], cross_check=False)
+        for b in ("python", "compiled")
+    }
+    assert lin["python"].verdict == lin["compiled"].verdict
+    rho_p, rho_c = lin["python"].spectral_radius, lin["compiled"].spectral_radius
+    assert abs(rho_p - rho_c) <= 1e-6 * rho_p
