@@ -1,6 +1,6 @@
 """Per-step cost of the pipeline, side by side in one run (medians of repeats, us/step).
 
-    python benchmarks/bench_pipeline.py [--steps 2000] [--repeats 5] [--integrator RK4]
+    python benchmarks/bench_pipeline.py [--steps 2000] [--repeats 7] [--integrator RK4]
 
 Rows, all on pp_hold's scene, each for the python and the compiled backend
 (controller.backend; the compiled model drives the arms' actuators from the law plugin):
@@ -9,7 +9,8 @@ Rows, all on pp_hold's scene, each for the python and the compiled backend
   law + monitor        + the energy monitor's evaluation of every post-step state
   runner, no sinks     runner.run with logging off (its stepping loop only)
   full pipeline        runner.run with MCAP + Rerun (save) sinks (its stepping loop only)
-"x raw" is us/step over raw mj_step's; "raw/x" its inverse (the fraction of raw speed).
+"x raw" is us/step over raw mj_step's (median of per-round ratios, which a drifting machine
+load affects less than the medians); "raw/x" its inverse (the fraction of raw speed).
 The machines are shared and noisy: read the ratios, not the absolute numbers.
 """
 
@@ -32,23 +33,13 @@ from dualarm_sim.scenario import load_scenario
 from dualarm_sim.sinks import make_recorder
 
 
-def _time(fn, repeats: int, steps: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        samples.append((time.perf_counter() - t0) / steps * 1e6)
-    return statistics.median(samples)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--integrator", default="RK4", choices=("Euler", "implicitfast", "RK4"))
     args = parser.parse_args()
     duration = args.steps * 1e-3
-
     scenarios = {
         b: load_scenario(
             "pp_hold",
@@ -58,13 +49,20 @@ def main() -> None:
         for b in ("python", "compiled")
     }  # fmt: skip
 
-    def raw() -> None:
+    # Each row: prepare() (untimed: setup_run, model compile) returns the timed stepping loop.
+    def raw():
         setup = setup_run(scenarios["python"])
-        for _ in range(args.steps):
-            mujoco.mj_step(setup.scene.model, setup.data)
+
+        def go() -> float:
+            t0 = time.perf_counter()
+            for _ in range(args.steps):
+                mujoco.mj_step(setup.scene.model, setup.data)
+            return time.perf_counter() - t0
+
+        return go
 
     def law(backend: str, monitored: bool):
-        def go() -> None:
+        def prepare():
             setup = setup_run(scenarios[backend])
             callback = setup.controller if backend == "python" else None
             form = LyapunovForm("pp", setup.controller.gains, 1e4, 50.0, setup.home.p_G)
@@ -72,46 +70,55 @@ def main() -> None:
                 setup.scene, setup.controller, setup.controller.references, form,
                 n_steps=args.steps, sampled=False,
             )  # fmt: skip
-            model, data = setup.scene.model, setup.data
-            with control_callback(callback):
-                if monitored:
-                    monitor.observe(data, 0)
-                for k in range(args.steps):
-                    setup.stepper.step(model, data, k)
-                    if monitored:
-                        monitor.observe(data, k + 1)
-                        monitor.ready()
+            model, data, step = setup.scene.model, setup.data, setup.stepper.step
 
-        return go
+            def go() -> float:
+                with control_callback(callback):
+                    t0 = time.perf_counter()
+                    if monitored:
+                        monitor.observe(data, 0)
+                    for k in range(args.steps):
+                        step(model, data, k)
+                        if monitored:
+                            monitor.observe(data, k + 1)
+                            monitor.ready()
+                    return time.perf_counter() - t0
+
+            return go
+
+        return prepare
 
     def runner_loop(backend: str, sinks: bool):
-        def go() -> float:
-            with tempfile.TemporaryDirectory() as tmp:
-                recorder = (lambda s, d: make_recorder(s, d, rerun="save")) if sinks else None
-                result = run(scenarios[backend], out_dir=Path(tmp), sinks=recorder)
-                return result.summary["wall_time_s"] / args.steps * 1e6
+        def prepare():
+            def go() -> float:  # runner.run's own wall time: its stepping loop only
+                with tempfile.TemporaryDirectory() as tmp:
+                    recorder = (lambda s, d: make_recorder(s, d, rerun="save")) if sinks else None
+                    result = run(scenarios[backend], out_dir=Path(tmp), sinks=recorder)
+                    return result.summary["wall_time_s"]
 
-        return go
+            return go
 
-    results = [("raw mj_step", _time(raw, args.repeats, args.steps))]
-    for backend in ("python", "compiled"):
-        results.append((f"law [{backend}]", _time(law(backend, False), args.repeats, args.steps)))
-    for backend in ("python", "compiled"):
-        fn = law(backend, True)
-        results.append((f"law + monitor [{backend}]", _time(fn, args.repeats, args.steps)))
+        return prepare
+
+    rows = [("raw mj_step", raw)]
+    rows += [(f"law [{b}]", law(b, False)) for b in ("python", "compiled")]
+    rows += [(f"law + monitor [{b}]", law(b, True)) for b in ("python", "compiled")]
     for name, sinks in (("runner, no sinks", False), ("full pipeline (MCAP+Rerun)", True)):
-        for backend in ("python", "compiled"):
-            fn = runner_loop(backend, sinks)
-            walls = [fn() for _ in range(args.repeats)]
-            results.append((f"{name} [{backend}]", statistics.median(walls)))
-    base = results[0][1]
+        rows += [(f"{name} [{b}]", runner_loop(b, sinks)) for b in ("python", "compiled")]
+    # Rounds: every row once per round, so a change of the machine's load hits all rows alike.
+    samples: dict[str, list[float]] = {name: [] for name, _ in rows}
+    for _ in range(args.repeats):
+        for name, prepare in rows:
+            samples[name].append(prepare()() / args.steps * 1e6)
+    raw_us = samples["raw mj_step"]
     print(
-        f"{args.integrator}, 1 ms, {args.steps} steps, median of {args.repeats}, "
-        f"mujoco {mujoco.__version__}"
+        f"{args.integrator}, 1 ms, {args.steps} steps, median of {args.repeats} interleaved "
+        f"rounds (ratios: median of the per-round ratios), mujoco {mujoco.__version__}"
     )
     print(f"{'':40s} {'us/step':>9s} {'x raw':>7s} {'raw/x':>7s}")
-    for name, us in results:
-        print(f"{name:40s} {us:9.1f} {us / base:7.2f} {base / us:7.2f}")
+    for name, us in samples.items():
+        ratio = statistics.median(u / r for u, r in zip(us, raw_us, strict=True))
+        print(f"{name:40s} {statistics.median(us):9.1f} {ratio:7.2f} {1 / ratio:7.2f}")
 
 
 if __name__ == "__main__":

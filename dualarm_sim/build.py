@@ -19,6 +19,7 @@ from dualarm_sim.controllers.execution import (
     SampledStepper,
     control_callback,
 )
+from dualarm_sim.controllers.measure import frames
 from dualarm_sim.controllers.references import References, Setpoint
 from dualarm_sim.controllers.sensing import SensorParams, SensorPipeline
 from dualarm_sim.kinematics import site_jacobian, solve_site_pose
@@ -94,16 +95,9 @@ def sensor_params(scenario: Scenario) -> SensorParams | None:
 
 
 def home_frames(scene: Scene) -> HomeFrames:
-    data = scene.make_data()
-    s1, s2 = scene.leader.tool_site, scene.follower.tool_site
-    R_1 = data.site_xmat[s1].reshape(3, 3).copy()
+    f = frames(scene.make_data(), scene)
     return HomeFrames(
-        p_1=data.site_xpos[s1].copy(),
-        R_1=R_1,
-        p_2=data.site_xpos[s2].copy(),
-        R_2=data.site_xmat[s2].reshape(3, 3).copy(),
-        p_G=data.site_xpos[scene.grasp_site].copy(),
-        u=R_1[:, 2].copy(),
+        p_1=f.p[0], R_1=f.R[0], p_2=f.p[1], R_2=f.R[1], p_G=f.p_G, u=f.R[0][:, 2].copy()
     )
 
 
@@ -222,10 +216,19 @@ def setup_run(scenario: Scenario) -> RunSetup:
     except UnknownControllerError as err:
         raise ScenarioError("controller.strategy", str(err)) from None
     c, dt = scenario.controller, scenario.model.timestep
+    # (period_steps, delay_steps) of a digital controller; None in continuous mode
+    digital = (
+        None
+        if c.mode == "continuous"
+        else (round(1.0 / (c.rate_hz * dt)), round(c.delay_ms * 1e-3 / dt))
+    )
+    sp = sensor_params(scenario)
     try:
         choice = choose_backend(c.backend, cls, c.mode)
         if choice.backend == "compiled":
-            scene = compiled_scene(scene, cls(scene, gains(scenario), refs), refs.at(0.0))
+            scene = compiled_scene(
+                scene, cls(scene, gains(scenario), refs), refs.at(0.0), sampled=digital, sensor=sp
+            )
     except (BackendError, ValueError) as err:
         raise ScenarioError("controller.backend", str(err)) from None
     controller = cls(scene, gains(scenario), refs)
@@ -241,10 +244,11 @@ def setup_run(scenario: Scenario) -> RunSetup:
             if choice.backend == "compiled"
             else ContinuousStepper(controller)
         )
+    elif choice.backend == "compiled":
+        stepper = CompiledStepper(controller, scene.model, sampled=digital)
     else:
-        period = round(1.0 / (c.rate_hz * dt))
-        delay = round(c.delay_ms * 1e-3 / dt)
-        sp = sensor_params(scenario)
+        assert digital is not None
+        period, delay = digital
         # An identity chain is left out, so default scenarios run exactly as without one.
         sensor = SensorPipeline(sp) if sp is not None and sp.active else None
         stepper = SampledStepper(controller, period_steps=period, delay_steps=delay, sensor=sensor)

@@ -8,9 +8,11 @@ force first. Both map to joint torques as the built-in controllers map them,
 gravity compensation itself (controllers/base.py). An action is held (zero-order hold) for
 ``control_steps`` physics steps; the leader's law is re-evaluated before each of them.
 
-Execution: ``data.ctrl`` is written between physics steps exactly as the runner's
-``SampledStepper`` writes it (split step for Euler/implicitfast, mj_fwdPosition +
-mj_fwdVelocity then mj_step for RK4); no control callback is installed. So the leader is
+Execution: the env steps with the runner's own digital controller, a ``SampledStepper`` at one
+sample per physics step and no delay (split step for Euler/implicitfast, mj_fwdPosition +
+mj_fwdVelocity then mj_step for RK4), driving `PolicyFollower`, the scenario's controller
+with its follower row replaced by the action; no control callback is installed. It runs on
+the python backend (its motors take ``data.ctrl``). So the leader is
 sampled once per physics step with no delay, whatever ``controller.mode`` says: a continuous
 scenario runs its leader as ``mode = "sampled"`` at ``rate_hz = 1/timestep`` would, and a
 sampled scenario with a slower rate or a delay is refused (ScenarioError), because the env
@@ -64,7 +66,10 @@ import numpy as np
 from dm_env import specs
 
 from dualarm_sim.build import RunSetup, setup_run
-from dualarm_sim.controllers.base import measure
+from dualarm_sim.controllers.base import Controller
+from dualarm_sim.controllers.execution import SampledStepper
+from dualarm_sim.controllers.measure import ArmsState, measure
+from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.runner import divergence
 from dualarm_sim.scenario import (
@@ -102,6 +107,21 @@ def _with_overrides(scenario: Scenario, overrides: Sequence[str]) -> Scenario:
                 raise ScenarioError(part, f"override {text!r}: {part} is not a table")
         node[path[-1]] = value
     return scenario_from_dict(scenario.name, raw)
+
+
+class PolicyFollower(Controller):
+    """The scenario's controller with the follower's wrench W_2 (6,) [N, N m] set from outside
+    (the policy's action, `follower_wrench`); the leader keeps the scenario's law."""
+
+    def __init__(self, inner: Controller) -> None:
+        super().__init__(inner.scene, inner.gains, inner.references)
+        self.inner = inner
+        self.follower_wrench = np.zeros(6)
+
+    def law(self, state: ArmsState, setpoint: Setpoint) -> np.ndarray:
+        W = np.array(self.inner.law(state, setpoint), dtype=float)
+        W[1] = self.follower_wrench
+        return W
 
 
 class DualArmEnv(dm_env.Environment):
@@ -156,7 +176,8 @@ class DualArmEnv(dm_env.Environment):
             )
         self.scenario = scenario
         self._h = float(scenario.model.timestep)
-        self._split = self.model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
+        self._policy = PolicyFollower(self.setup.controller)
+        self._stepper = SampledStepper(self._policy, period_steps=1, delay_steps=0)
         self._initial = mujoco.MjData(self.model)
         mujoco.mj_copyData(self._initial, self.model, self.setup.data)
         self._k = 0  # physics steps taken this episode
@@ -257,29 +278,16 @@ class DualArmEnv(dm_env.Environment):
         return W_2
 
     def _physics_step(self, W_2: np.ndarray) -> None:
-        """One physics step: leader law and W_2 -> tau, written into ctrl, then integrate.
+        """One physics step of the digital controller (period 1, no delay) with W_2 held.
 
-        The same sequence as SampledStepper(period_steps=1, delay_steps=0), so a policy that
-        computes the built-in follower law reproduces the built-in run bit for bit.
+        So a policy that computes the built-in follower law reproduces the built-in sampled
+        run bit for bit: it is the same stepper, and W_2 = kf (F_d + F_s) equals the law's
+        kf (F_d - (-F_s)) exactly (IEEE negation is exact).
         """
-        m, d, controller = self.model, self.data, self.setup.controller
-        controller.set_time(self._k * self._h)
-        if self._split:
-            mujoco.mj_step1(m, d)
-        else:
-            mujoco.mj_fwdPosition(m, d)
-            mujoco.mj_fwdVelocity(m, d)
-        out = controller.evaluate(m, d)
-        W = out.W.copy()
-        W[1] = W_2
-        tau = np.einsum("aij,ai->j", out.state.J, W)  # as Controller.evaluate maps W
-        if controller.gains.joint_power_injection:
-            tau += controller.gains.joint_power_injection * out.state.qvel
-        controller.write(d, tau)
-        if self._split:
-            mujoco.mj_step2(m, d)
-        else:
-            mujoco.mj_step(m, d)
+        self._policy.follower_wrench = W_2
+        self._policy.set_time(self._k * self._h)
+        self.setup.controller.set_time(self._k * self._h)
+        self._stepper.step(self.model, self.data, self._k)
         self._k += 1
 
     def _observe(self) -> OrderedDict[str, np.ndarray]:

@@ -300,6 +300,9 @@ def _sampled(integrator: str, dt: float = 1e-3, rate: float | None = None, dur: 
         f"model.timestep={dt}",
         'controller.mode="sampled"',
         f"controller.rate_hz={1 / dt if rate is None else rate}",
+        # these tests pin SampledStepper's semantics bit for bit (its python implementation;
+        # tests/test_native.py ties the compiled digital controller to it)
+        "controller.backend=python",
     )
 
 

@@ -102,6 +102,7 @@ def test_pf_policy_reproduces_builtin_pf_sampled_run_exactly(tmp_path) -> None:
                 'controller.strategy="pf"',
                 'controller.mode="sampled"',
                 f"controller.rate_hz={rate}",
+                "controller.backend=python",  # bit for bit: the env runs the python law
             ],
         )
         result = run(builtin, out_dir=tmp_path / integrator)

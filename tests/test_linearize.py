@@ -258,6 +258,10 @@ def test_eigenvalue_is_the_motion_of_a_small_perturbation(
     the real closed loop: c_N / c_0 = lambda^N. Measured: 8e-8 (Euler), 3e-7 (RK4), 2e-6 (the
     flip mode, amplified 1.8e5-fold); tolerance 2e-5."""
     scenario = load_scenario(name, overrides)
+    if scenario.controller.mode == "sampled":
+        # sampled_period_step steps the python SampledStepper's period map (linearize builds
+        # a sampled scenario's map from the python reference on either backend)
+        scenario = load_scenario(name, [*overrides, "controller.backend=python"])
     lin = linearize(scenario, cross_check=False)
     setup = setup_run(scenario)
     eq = find_equilibrium(setup)

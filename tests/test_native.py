@@ -21,6 +21,7 @@ from mujoco import rollout
 
 from dualarm_sim.build import setup_run
 from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.noise import gaussian6, stream_base
 from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.linearize import linearize
 from dualarm_sim.native import loader
@@ -32,6 +33,7 @@ from dualarm_sim.scenario import ScenarioError, list_scenarios, load_scenario
 SHIPPED = [name for name, _ in list_scenarios()]
 REL_OUTPUT = 1e-12  # see the module docstring
 REL_TRAJECTORY = 1e-9
+ROUND_OFF_METRICS = ("audit_residual_rel", "mujoco_energy_mismatch")
 # Shortened shipped scenarios with their events inside the run (as tests/test_runner.py).
 SHORT: dict[str, tuple[str, ...]] = {
     "pf_force_step": ("controller.force_steps=[{t = 0.15, force = 20.0}]",),
@@ -140,16 +142,9 @@ def _metrics(summary: dict) -> dict[str, float]:
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_scenario_runs_alike_on_both_backends(name: str, tmp_path) -> None:
-    """Every shipped scenario, shortened: trajectories (the monitor's qpos, qvel) and summary
-    metrics agree to REL_TRAJECTORY (relative to each series' scale). Sampled ones have no
-    compiled law yet: auto picks python for them and says why."""
-    scenario = load_scenario(name, ["run.duration=0.3", *SHORT.get(name, ())])
-    if scenario.controller.mode == "sampled":
-        setup = setup_run(scenario)
-        assert setup.backend == "python" and "sampled" in setup.backend_reason
-        with pytest.raises(ScenarioError, match=r"controller\.backend.*sampled"):
-            setup_run(load_scenario(name, ['controller.backend="compiled"']))
-        return
+    """Every shipped scenario, shortened (sampled, delayed and noisy ones included):
+    trajectories (the monitor's qpos, qvel, W, tau) and summary metrics agree to
+    REL_TRAJECTORY (relative to each series' scale)."""
     results = {}
     for b in ("python", "compiled"):
         over = ["run.duration=0.3", *SHORT.get(name, ()), f"controller.backend={b}"]
@@ -167,7 +162,11 @@ def test_shipped_scenario_runs_alike_on_both_backends(name: str, tmp_path) -> No
         b = sc[key]
         if isinstance(a, float) and isinstance(b, float):
             # absolute floor: metrics that are round-off at rest (V ~ 1e-13 J, errors ~1e-10)
-            assert abs(a - b) <= REL_TRAJECTORY * max(abs(a), abs(b)) + 1e-12, key
+            # 1e-12; the audit residuals and the energy mismatch are themselves ratios of
+            # round-off-sized residuals (~1e-9) to the power flows, so the two backends'
+            # different round-off moves them by ~1e-12 absolute: floor 1e-10 there.
+            floor = 1e-10 if key.startswith(ROUND_OFF_METRICS) else 1e-12
+            assert abs(a - b) <= REL_TRAJECTORY * max(abs(a), abs(b)) + floor, key
         else:
             assert a == b, key
 
@@ -309,7 +308,8 @@ def test_missing_library_falls_back_and_compiled_is_refused(tmp_path, monkeypatc
     "name", [n for n in SHIPPED if load_scenario(n).controller.mode != "sampled"]
 )
 def test_linearize_gives_the_same_verdict_on_both_backends(name: str) -> None:
-    """`linearize` on each shipped continuous scenario (sampled ones have no compiled law):
+    """`linearize` on each shipped continuous scenario (a sampled one's period map is always
+    built from the Python reference, linearize/api.py, so there is nothing to compare):
     same verdict; spectral radius to 1e-6 relative (the closed-loop Jacobians differ by the
     backends' round-off over the FD step, ~1e-9 relative)."""
     lin = {
@@ -319,3 +319,87 @@ def test_linearize_gives_the_same_verdict_on_both_backends(name: str) -> None:
     assert lin["python"].verdict == lin["compiled"].verdict
     rho_p, rho_c = lin["python"].spectral_radius, lin["compiled"].spectral_radius
     assert abs(rho_p - rho_c) <= 1e-6 * rho_p
+
+
+def test_sampled_closed_loop_is_in_the_state(tmp_path) -> None:
+    """Sampled mode with output delay, noise, filter and sensor delay: the digital controller
+    (hold, queue, filter, FIFO, noise counter) is plugin state, so mj_getState halfway through
+    and mj_setState into a fresh MjData continue the run bit for bit (==)."""
+    setup = setup_run(
+        load_scenario(
+            "realistic_sensor",
+            ["controller.backend=compiled", "controller.delay_ms=1.0", "run.duration=0.05"],
+        )
+    )
+    m, d = setup.scene.model, setup.data
+    assert setup.stepper.mode == "sampled" and setup.stepper.delay_steps == 4
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state = np.zeros(mujoco.mj_stateSize(m, spec))
+    for k in range(23):  # not a sample boundary (period 4 steps)
+        setup.stepper.step(m, d, k)
+    mujoco.mj_getState(m, d, state, spec)
+    for k in range(23, 60):
+        setup.stepper.step(m, d, k)
+    other = mujoco.MjData(m)
+    mujoco.mj_setState(m, other, state, spec)
+    for k in range(23, 60):
+        setup.stepper.step(m, other, k)
+    np.testing.assert_array_equal(other.qpos, d.qpos)
+    np.testing.assert_array_equal(other.plugin_state, d.plugin_state)
+    # and the noise acts: without it the same 60 steps end elsewhere
+    over = ["controller.backend=compiled", "controller.delay_ms=1.0"]
+    quiet = setup_run(
+        load_scenario(
+            "realistic_sensor",
+            [*over, "controller.sensor_noise_N=0", "controller.sensor_noise_Nm=0"],
+        )
+    )
+    for k in range(60):
+        quiet.stepper.step(quiet.scene.model, quiet.data, k)
+    assert not np.array_equal(quiet.data.qpos, d.qpos)
+
+
+def test_counter_based_noise_is_a_function_of_seed_and_sample() -> None:
+    """controllers/noise.py (the numbers native/src/noise.h draws): sample n depends only on
+    (seed, stream, n), in any order; 12000 samples x 6 are standard normal: mean within
+    5 sigma (5/sqrt(72000) = 0.019), variance within 5 sigma (5 sqrt(2/72000) = 0.026)."""
+    base = stream_base(7, 1)
+    z = np.array([gaussian6(base, n) for n in range(12000)])
+    np.testing.assert_array_equal(gaussian6(base, 4321), z[4321])
+    assert not np.array_equal(gaussian6(stream_base(8, 1), 0), z[0])
+    assert not np.array_equal(gaussian6(stream_base(7, 2), 0), z[0])
+    assert abs(z.mean()) < 0.019 and abs(z.var() - 1) < 0.026
+    # components uncorrelated (|r| < 5 / sqrt(12000) = 0.046)
+    r = np.corrcoef(z.T) - np.eye(6)
+    assert np.max(np.abs(r)) < 0.046
+
+
+@pytest.mark.parametrize(
+    ("integrator", "extra"),
+    [
+        ("Euler", ["controller.rate_hz=1000"]),  # every step, the split-step case
+        ("implicitfast", ["controller.rate_hz=250", "controller.delay_ms=6"]),  # D = 1.5 P
+        ("RK4", ["controller.rate_hz=500", "controller.delay_ms=1",
+                 "controller.sensor_filter_hz=40", "controller.sensor_delay_ms=4",
+                 "controller.sensor_noise_N=0.5", "controller.sensor_noise_Nm=0.02"]),
+    ],
+)  # fmt: skip
+def test_sampled_digital_controller_matches_python(integrator: str, extra: list[str], tmp_path):
+    """The compiled digital controller (hold, delay queue of D steps with D not a multiple of
+    the period, filter, sensor FIFO, counter-based noise) against SampledStepper +
+    SensorPipeline, PF (which uses the sensed wrench) on a force step: trajectories to
+    REL_TRAJECTORY."""
+    over = [
+        f"model.integrator={integrator}", 'controller.mode="sampled"', "run.duration=0.2",
+        "controller.force_steps=[{t = 0.05, force = 20.0}]", *extra,
+    ]  # fmt: skip
+    r = {
+        b: run(load_scenario("pf_hold", [*over, f"controller.backend={b}"]), out_dir=tmp_path / b)
+        for b in ("python", "compiled")
+    }
+    assert r["compiled"].summary["backend"] == "compiled"
+    for series in ("qpos", "qvel", "tau"):
+        a, b = getattr(r["python"].monitor, series), getattr(r["compiled"].monitor, series)
+        assert np.max(np.abs(a - b)) <= REL_TRAJECTORY * np.max(np.abs(a)), series
+    # the force step moved the loop (so the comparison is not of two resting states)
+    assert np.ptp(r["compiled"].monitor.F_s[:, :3]) > 1.0

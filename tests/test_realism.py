@@ -6,6 +6,7 @@ fields are in tests/test_scenario.py.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 from pathlib import Path
@@ -31,8 +32,12 @@ def run_in(tmp: Path, scenario: Scenario) -> RunResult:
 
 
 def sampled_wrenches(scenario: Scenario, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Step `scenario` by hand; the true and sensed wrench (n_samples, 6) of every sample."""
-    setup = setup_run(scenario)
+    """Step `scenario` by hand; the true and sensed wrench (n_samples, 6) of every sample.
+
+    On the python backend, whose SensorPipeline exposes them (tests/test_native.py ties the
+    compiled sensor chain to it)."""
+    controller = dataclasses.replace(scenario.controller, backend="python")
+    setup = setup_run(dataclasses.replace(scenario, controller=controller))
     stepper, model, data = setup.stepper, setup.scene.model, setup.data
     assert isinstance(stepper, SampledStepper) and stepper.sensor is not None
     true, sensed = [], []

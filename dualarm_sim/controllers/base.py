@@ -11,7 +11,8 @@ through the actuators, see scene.py), so the law's torque is ``tau = J^T W``; th
 ``actuatorfrcrange`` clamps the total ``tau + g``, and `saturation` counts where it does.
 
 Plugins subclass `Controller`, set ``name`` and implement ``law``; they register under the
-``dualarm_sim.controllers`` entry-point group (see pyproject.toml).
+``dualarm_sim.controllers`` entry-point group (see pyproject.toml). The measured state
+(`ArmsState`, `measure`) comes from controllers/measure.py, re-exported here.
 """
 
 from __future__ import annotations
@@ -23,9 +24,11 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from dualarm_sim.controllers.laws import spring_wrench
+from dualarm_sim.controllers.measure import ArmsState, measure
 from dualarm_sim.controllers.references import References, Setpoint
 from dualarm_sim.scene import Scene
+
+__all__ = ["ArmsState", "ControlOutput", "Controller", "Gains", "measure", "saturation"]
 
 
 @dataclass(frozen=True)
@@ -46,44 +49,6 @@ class Gains:
     follower_kv: float = 0.0
     follower_kv_rot: float = 0.0
     joint_power_injection: float = 0.0
-
-
-@dataclass
-class ArmsState:
-    """Measured state of both arms; index 0 = leader, 1 = follower. Arrays may carry a leading
-    batch axis (one row per state) when the monitor evaluates a block of states.
-
-    p: tool positions [m] (2, 3). R: tool rotations (2, 3, 3). xdot: tool twists (2, 6).
-    J: Jacobians over all dofs (2, 6, nv). p_G, R_G: load grasp frame. F_s: sensed wrench
-    (load on follower) [N, N m] (6,). qvel: joint velocities [rad/s] (nv,).
-    """
-
-    p: np.ndarray
-    R: np.ndarray
-    xdot: np.ndarray
-    J: np.ndarray
-    p_G: np.ndarray
-    R_G: np.ndarray
-    F_s: np.ndarray
-    qvel: np.ndarray
-
-
-def measure(model: mujoco.MjModel, data: mujoco.MjData, scene: Scene) -> ArmsState:
-    """Read both arms' tool poses, twists, Jacobians and the sensor wrench from ``data``.
-
-    Needs position kinematics (mj_fwdPosition, or inside the control callback).
-    """
-    J = np.zeros((2, 6, model.nv))
-    for i, arm in enumerate(scene.arms):
-        mujoco.mj_jacSite(model, data, J[i, :3], J[i, 3:], arm.tool_site)
-    sites = [scene.leader.tool_site, scene.follower.tool_site]
-    p = data.site_xpos[sites]  # fancy indexing copies
-    R = data.site_xmat[sites].reshape(2, 3, 3)
-    p_G = data.site_xpos[scene.grasp_site].copy()
-    R_G = data.site_xmat[scene.grasp_site].reshape(3, 3).copy()
-    F_s = spring_wrench(p_G, R_G, p[1], R[1], scene.params.ks, scene.params.kr)
-    qvel = data.qvel.copy()
-    return ArmsState(p=p, R=R, xdot=J @ qvel, J=J, p_G=p_G, R_G=R_G, F_s=F_s, qvel=qvel)
 
 
 @dataclass

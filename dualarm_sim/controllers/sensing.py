@@ -25,11 +25,13 @@ Choices, and why:
 * World frame: isotropic noise has the same distribution in every frame, and filtering or
   delaying in the sensor frame instead differs only by the follower's rotation within the
   filter's time constant; the world frame keeps the chain LTI for linearisation.
-* Memory (filter state, FIFO, generator) is explicit here, owned by the sampled stepper,
+* Memory (filter state, FIFO, sample counter) is explicit here, owned by the sampled stepper,
   never hidden in the law, which stays a pure function of the measured state. `reset` makes a
-  run deterministic: the generator restarts from run.seed (its own stream, `NOISE_STREAM`) and
-  the first sample after a reset primes the filter and the FIFO with the noise-free wrench, as
-  if the system had rested in its initial state before t = 0 (like the output queue).
+  run deterministic: the noise of sample n is a function of (run.seed, `NOISE_STREAM`, n)
+  alone (the counter-based generator of controllers/noise.py, the same numbers as the
+  compiled backend's), and the first sample after a reset primes the filter and the FIFO with
+  the noise-free wrench, as if the system had rested in its initial state before t = 0 (like
+  the output queue).
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+
+from dualarm_sim.controllers.noise import gaussian6, stream_base
 
 #: spawn key of the sensor-noise stream under run.seed (other consumers of the seed use others)
 NOISE_STREAM = 1
@@ -129,9 +133,8 @@ class SensorPipeline:
         self.reset()
 
     def reset(self) -> None:
-        """Forget everything: restart the generator from the seed; the next sample primes."""
-        seq = np.random.SeedSequence(self.params.seed, spawn_key=(NOISE_STREAM,))
-        self._rng = np.random.Generator(np.random.PCG64(seq))
+        """Forget everything: the sample counter restarts at 0; the next sample primes."""
+        self._base = stream_base(self.params.seed, NOISE_STREAM)
         self._y: np.ndarray | None = None
         self._fifo: deque[np.ndarray] = deque()
         self.n_samples = 0
@@ -144,7 +147,7 @@ class SensorPipeline:
         if self._y is None:  # priming: at rest before t = 0
             self._y = F_s.copy()
             self._fifo.extend(F_s.copy() for _ in range(self.params.delay_samples))
-        x = F_s + self._std * self._rng.standard_normal(6) if self._noisy else F_s
+        x = F_s + self._std * gaussian6(self._base, self.n_samples) if self._noisy else F_s
         if self._alpha == 1.0:
             self._y = x.copy()
         else:

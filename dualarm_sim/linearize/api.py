@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -53,6 +54,12 @@ def linearize(
     t0 = time.perf_counter()
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario, overrides)
+    if scenario.controller.mode == "sampled":
+        # The sampled period map is built from the Python reference law (its Jacobians and
+        # the plant's ctrl input matrix), which the compiled law equals to round-off.
+        scenario = dataclasses.replace(
+            scenario, controller=dataclasses.replace(scenario.controller, backend="python")
+        )
     setup = setup_run(scenario)
     model = setup.scene.model
     h = float(model.opt.timestep)

@@ -12,6 +12,7 @@ import numpy as np
 from dualarm_sim.build import RunSetup
 from dualarm_sim.controllers.base import saturation
 from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.measure import frames
 from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.kinematics import solve_site_pose
 from dualarm_sim.linearize.results import Equilibrium
@@ -41,8 +42,8 @@ def _ik_guess(setup: RunSetup) -> np.ndarray:
         sp.p_1d, sp.R_1d,
     )  # fmt: skip
     mujoco.mj_kinematics(model, data)
-    p_G = data.site_xpos[scene.grasp_site].copy()
-    R_G = data.site_xmat[scene.grasp_site].reshape(3, 3).copy()
+    grasp = frames(data, scene)
+    p_G, R_G = grasp.p_G, grasp.R_G
     solve_site_pose(
         model, data, scene.follower.tool_site, scene.follower.qpos_adr, scene.follower.dof_adr,
         p_G, R_G,

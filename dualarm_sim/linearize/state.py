@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 
 from dualarm_sim.build import RunSetup
+from dualarm_sim.controllers.measure import jacobians
 
 
 def _tangent(model: mujoco.MjModel, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -47,7 +48,4 @@ def _tool_jacobian(setup: RunSetup, q: np.ndarray) -> np.ndarray:
     d.qpos[:] = q
     mujoco.mj_kinematics(model, d)
     mujoco.mj_comPos(model, d)
-    J = np.zeros((12, model.nv))
-    for k, arm in enumerate(scene.arms):
-        mujoco.mj_jacSite(model, d, J[6 * k : 6 * k + 3], J[6 * k + 3 : 6 * k + 6], arm.tool_site)
-    return J
+    return jacobians(model, d, scene).reshape(12, model.nv)  # leader rows, then follower

@@ -48,6 +48,7 @@ import numpy as np
 
 from dualarm_sim.controllers.base import ArmsState, Controller
 from dualarm_sim.controllers.laws import spring_wrench
+from dualarm_sim.controllers.measure import frames_into, jacobians
 from dualarm_sim.controllers.references import References
 from dualarm_sim.monitor.lyapunov import (
     Geometry,
@@ -176,8 +177,7 @@ class EnergyMonitor:
         self._emitted = 0  # states returned by ready()
         self._finished = False
         self._previous_ctrl = np.zeros(nv)
-        self._sites = np.array([scene.leader.tool_site, scene.follower.tool_site])
-        self._ctrl_adr = np.concatenate([scene.leader.ctrl_adr, scene.follower.ctrl_adr])
+        self._act = np.concatenate([scene.leader.actuator_ids, scene.follower.actuator_ids])
         self._dof_adr = np.concatenate([scene.leader.dof_adr, scene.follower.dof_adr])
         w1, w2 = form.kinetic_weights
         self._w_dof = np.zeros(nv)
@@ -189,7 +189,6 @@ class EnergyMonitor:
             self._limit[arm.dof_adr] = arm.torque_limit
         self._mass = m.body_mass.copy()
         self._gravity = m.opt.gravity.copy()
-        self._grasp = scene.grasp_site
 
     # -- per step: only what needs MuJoCo ---------------------------------------------------
     def observe(self, data: mujoco.MjData, k: int) -> None:
@@ -208,22 +207,19 @@ class EnergyMonitor:
         mujoco.mj_energyVel(m, s)
         self.qpos[k] = s.qpos
         self.qvel[k] = s.qvel
-        self.p[k] = s.site_xpos[self._sites]
-        self.R[k] = s.site_xmat[self._sites].reshape(2, 3, 3)
-        self.p_G[k] = s.site_xpos[self._grasp]
-        self.R_G[k] = s.site_xmat[self._grasp].reshape(3, 3)
-        J = self._J[b]
-        for i, site in enumerate(self._sites):
-            mujoco.mj_jacSite(m, s, J[i, :3], J[i, 3:], site)
+        frames_into(s, self.scene, self.p[k], self.R[k], self.p_G[k], self.R_G[k])
+        jacobians(m, s, self.scene, out=self._J[b])
         mujoco.mj_mulM(m, s, self._Mqd[b], s.qvel)
         self._gravcomp[b] = s.qfrc_gravcomp
         # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
         self._energy[b] = s.energy  # potential (gravity + tendon springs), kinetic
         self._xipos[b] = s.xipos  # the gravity potential is taken off per block
         if self.sampled:
-            # data.ctrl is the torque held during step k - 1; state 0 gets step 0's (below).
+            # The arms' actuator force (ctrl of the python backend's motors, the plugin's held
+            # output on the compiled one) is the torque held during step k - 1; state 0 gets
+            # step 0's (below).
             ctrl = self._ctrl[b]
-            ctrl[self._dof_adr] = data.ctrl[self._ctrl_adr]
+            ctrl[self._dof_adr] = data.actuator_force[self._act]
             if k == 1:
                 self._ctrl[b - 1] = ctrl
             elif k > 1:

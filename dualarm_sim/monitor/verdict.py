@@ -49,6 +49,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from dualarm_sim.controllers.measure import frames
 from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.monitor.energy_monitor import MonitorSeries
 from dualarm_sim.monitor.lyapunov import Geometry, LyapunovForm, potential
@@ -94,13 +95,8 @@ class Verdict:
 def _geometry_at(scene: Scene, data: mujoco.MjData, q: np.ndarray) -> Geometry:
     data.qpos[:] = q
     mujoco.mj_kinematics(scene.model, data)
-    sites = [scene.leader.tool_site, scene.follower.tool_site]
-    return Geometry(
-        p=data.site_xpos[sites].copy(),
-        R=data.site_xmat[sites].reshape(2, 3, 3).copy(),
-        p_G=data.site_xpos[scene.grasp_site].copy(),
-        R_G=data.site_xmat[scene.grasp_site].reshape(3, 3).copy(),
-    )
+    f = frames(data, scene)
+    return Geometry(p=f.p, R=f.R, p_G=f.p_G, R_G=f.R_G)
 
 
 @dataclass(frozen=True)

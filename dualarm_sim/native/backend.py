@@ -1,11 +1,13 @@
 """Which backend runs a controller, and the compiled one's binding to a model and its data.
 
 The compiled backend runs PP and PF (the shipped classes themselves, not subclasses, whose
-``law`` may differ) in continuous mode. The law runs inside mj_step as the actuator plugin of
-src/law_plugin.c, with no Python callback; the Python controller object stays the reference
+``law`` may differ), continuous or sampled. The law runs inside mj_step as the actuator plugin
+of src/law_plugin.c, with no Python callback; the Python controller object stays the reference
 that the energy monitor evaluates. The setpoint lives in the plugin's state (``plugin_state``,
 so mj_getState/mj_setState carry it); the plugin resets it to the configured initial setpoint
-on every mj_resetData, and `CompiledStepper` rewrites the active one at step boundaries.
+on every mj_resetData, and `CompiledStepper` rewrites the active one at step boundaries. In
+sampled mode the digital controller (hold, delay queue, sensor chain, noise counter) is plugin
+state too, with the semantics of controllers/execution.py and controllers/sensing.py.
 """
 
 from __future__ import annotations
@@ -22,8 +24,15 @@ from dualarm_sim.controllers.execution import control_callback
 from dualarm_sim.controllers.position_force import PositionForce
 from dualarm_sim.controllers.position_position import PositionPosition
 from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.controllers.sensing import SensorParams
 from dualarm_sim.native.loader import load_plugin
-from dualarm_sim.native.mjcf import INSTANCE_NAME, flat_setpoint, law_config, with_law_plugin
+from dualarm_sim.native.mjcf import (
+    INSTANCE_NAME,
+    SETPOINT_SIZE,
+    flat_setpoint,
+    law_config,
+    with_law_plugin,
+)
 from dualarm_sim.scene import Scene
 
 BACKENDS = ("auto", "compiled", "python")
@@ -46,14 +55,12 @@ class BackendChoice:
 
 
 def compiled_unavailable(controller_cls: type[Controller], mode: str) -> str | None:
-    """Why the compiled backend cannot run this controller in this mode, or None."""
+    """Why the compiled backend cannot run this controller (in this mode), or None."""
     if controller_cls not in COMPILED_LAWS:
         return (
             f"controller {controller_cls.__name__} has no compiled law "
             "(third-party plugins run on the python backend)"
         )
-    if mode != "continuous":
-        return "the compiled law runs continuous mode only (sampled mode runs on python)"
     status = load_plugin()
     return None if status.loaded else status.reason
 
@@ -77,9 +84,17 @@ def choose_backend(requested: str, controller_cls: type[Controller], mode: str) 
     return BackendChoice("python", f"auto: {why_not}")
 
 
-def compiled_scene(scene: Scene, controller: Controller, setpoint: Setpoint) -> Scene:
+def compiled_scene(
+    scene: Scene,
+    controller: Controller,
+    setpoint: Setpoint,
+    *,
+    sampled: tuple[int, int] | None = None,
+    sensor: SensorParams | None = None,
+) -> Scene:
     """The scene with the arms' actuators driven by the law plugin configured for
-    ``controller`` (its gains and class), starting from ``setpoint``.
+    ``controller`` (its gains and class), starting from ``setpoint``; ``sampled`` =
+    (period_steps, delay_steps) and ``sensor`` make it a digital controller (mjcf.law_config).
 
     Raises ValueError (one line, MuJoCo's compiler message) for a configuration the plugin
     refuses.
@@ -98,6 +113,8 @@ def compiled_scene(scene: Scene, controller: Controller, setpoint: Setpoint) -> 
         kr=scene.params.kr,
         sites=sites,
         setpoint=setpoint,
+        sampled=sampled,
+        sensor=sensor,
     )
     xml = with_law_plugin(scene.xml, config, names)
     model = compile_model(xml)
@@ -129,27 +146,35 @@ def write_setpoint(model: mujoco.MjModel, data: mujoco.MjData, setpoint: Setpoin
     instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
     if instance >= 0:
         adr = int(model.plugin_stateadr[instance])
-        data.plugin_state[adr : adr + int(model.plugin_statenum[instance])] = flat_setpoint(
-            setpoint
-        )
+        data.plugin_state[adr : adr + SETPOINT_SIZE] = flat_setpoint(setpoint)
 
 
 class CompiledStepper:
-    """Continuous mode on the compiled backend: the plugin computes the law inside mj_step.
+    """The compiled backend's stepper: the plugin computes the law inside mj_step
+    (continuous: at every forward pass; sampled: it samples, holds and delays by itself).
 
     At step boundaries it writes the controller's active setpoint (``set_time``'s) into the
     plugin state when it changed, and at step 0 (a reset may have restored the initial one).
+    ``mode`` is "continuous" or "sampled"; sampled steppers carry ``period_steps`` and
+    ``delay_steps`` like SampledStepper. Step k must follow a reset (k = 0) or step k - 1,
+    as in the runner: the plugin counts the steps since the reset itself.
     """
 
-    mode = "continuous"
-
-    def __init__(self, controller: Controller, model: mujoco.MjModel) -> None:
+    def __init__(
+        self,
+        controller: Controller,
+        model: mujoco.MjModel,
+        *,
+        sampled: tuple[int, int] | None = None,
+    ) -> None:
         self.controller = controller
+        self.mode = "continuous" if sampled is None else "sampled"
+        self.period_steps, self.delay_steps = (1, 0) if sampled is None else sampled
         instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
         if instance < 0:
             raise ValueError(f"the model has no plugin instance {INSTANCE_NAME!r}")
         adr = int(model.plugin_stateadr[instance])
-        self._state = slice(adr, adr + int(model.plugin_statenum[instance]))
+        self._state = slice(adr, adr + SETPOINT_SIZE)  # the setpoint leads the state
         self._written: Setpoint | None = None
 
     def write_setpoint(self, data: mujoco.MjData, setpoint: Setpoint) -> None:

@@ -17,7 +17,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from dualarm_sim.controllers.base import Gains
+from dualarm_sim.controllers.noise import MASK
 from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.controllers.sensing import SensorParams
 from dualarm_sim.native.loader import PLUGIN_NAME
 
 INSTANCE_NAME = "law"
@@ -41,10 +43,30 @@ def law_config(
     kr: float,
     sites: tuple[str, str, str],
     setpoint: Setpoint,
+    sampled: tuple[int, int] | None = None,
+    sensor: SensorParams | None = None,
 ) -> dict[str, str]:
     """The plugin's configuration: strategy "pp" | "pf", gains (controllers/base.py Gains),
     sensor stiffnesses ks [N/m], kr [N m/rad], site names (leader tool, follower tool, load
-    grasp) and the setpoint it starts from (and returns to on every reset)."""
+    grasp) and the setpoint it starts from (and returns to on every reset).
+
+    ``sampled``: (period_steps, delay_steps) of a digital controller (None: continuous);
+    ``sensor``: its sensor chain (controllers/sensing.py), None or inactive = the true wrench.
+    """
+    digital: dict[str, str] = {}
+    if sampled is not None:
+        digital = {
+            "mode": "sampled",
+            "period_steps": str(int(sampled[0])),
+            "delay_steps": str(int(sampled[1])),
+        }
+        if sensor is not None and sensor.active:
+            digital |= {
+                "sensor_std": _fmt(sensor.std),
+                "sensor_alpha": _fmt(sensor.alpha),
+                "sensor_delay": str(int(sensor.delay_samples)),
+                "seed": str(sensor.seed & MASK),
+            }
     return {
         "strategy": strategy,
         "kp": _fmt(gains.kp),
@@ -61,6 +83,7 @@ def law_config(
         "follower_site": sites[1],
         "grasp_site": sites[2],
         "setpoint": _fmt(flat_setpoint(setpoint)),
+        **digital,
     }
 
 

@@ -9,8 +9,15 @@
 // Configuration (MJCF <instance><config key= value=/>): strategy ("pp" | "pf"), kp, kv (3),
 // kp_rot, kv_rot, kf (6), follower_kv, follower_kv_rot, joint_power_injection, ks, kr,
 // leader_site, follower_site, grasp_site, setpoint (30: p_1d, R_1d, p_2d, R_2d, F_d).
-// State (plugin_state, so mj_getState/mj_setState carry it): the active setpoint (30), set to
-// the configured one on every reset; the Python runner rewrites it at step boundaries.
+// Optional, for a digital controller (controllers/execution.py SampledStepper and
+// controllers/sensing.py SensorPipeline, the same semantics): mode ("continuous" | "sampled"),
+// period_steps (>= 1), delay_steps (>= 0), sensor_std (6: noise std per wrench component),
+// sensor_alpha (filter gain in (0, 1]; 1 = off), sensor_delay (samples >= 0), seed (uint64).
+//
+// State (plugin_state, so mj_getState/mj_setState carry the whole closed loop): the active
+// setpoint (30), set to the configured one on every reset (the Python runner rewrites it at
+// step boundaries); in sampled mode also the step counter, the held torque (nv), the output
+// delay queue, and the sensor chain (filter output, FIFO, sample counter of the noise).
 //
 // The parsed configuration is cached per mjData, keyed by the model pointer AND the bytes of
 // the instance's configuration, so one mjData stepping several models (rollout model lists)
@@ -24,20 +31,30 @@
 #include <mujoco/mujoco.h>
 
 #include "law_core.h"
+#include "noise.h"
 
 #define PLUGIN_NAME "dualarm.law"
 
 static const char* const kAttributes[] = {
   "strategy", "kp", "kv", "kp_rot", "kv_rot", "kf", "follower_kv", "follower_kv_rot",
   "joint_power_injection", "ks", "kr", "leader_site", "follower_site", "grasp_site",
-  "setpoint",
+  "setpoint", "mode", "period_steps", "delay_steps", "sensor_std", "sensor_alpha",
+  "sensor_delay", "seed",
 };
+#define NOISE_STREAM 1  // controllers/sensing.py NOISE_STREAM
 #define NATTRIBUTE ((int)(sizeof(kAttributes) / sizeof(kAttributes[0])))
 
 typedef struct {
   dl_gains gains;
   int tool_site[2], grasp_site;
   mjtNum setpoint[DL_SETPOINT_SIZE];
+  // digital controller (sampled mode)
+  int sampled, period, delay, sensor_delay, noisy;
+  mjtNum sensor_std[6], sensor_alpha;
+  uint64_t seed;
+  // plugin_state layout (offsets from the instance's address)
+  int nv, nqueue, nstate;
+  int o_k, o_flag, o_held, o_qhead, o_qcount, o_queue, o_primed, o_y, o_fhead, o_fifo, o_n;
 } dl_config;
 
 typedef struct {
@@ -80,6 +97,99 @@ static int parse_site(int* id, const mjModel* m, const char* key, const char* na
   return 0;
 }
 
+// A whole number in [lo, hi] from a config value; empty = fallback.
+static int parse_int(int* out, const char* key, const char* text, int lo, int hi, int fallback,
+                     char* err, int err_sz) {
+  if (!text || !*text) {
+    *out = fallback;
+    return 0;
+  }
+  mjtNum v;
+  if (parse_numbers(&v, 1, key, text, err, err_sz)) return -1;
+  if (v != (int)v || v < lo || v > hi) {
+    snprintf(err, err_sz, "config '%s' must be a whole number in [%d, %d], got '%s'", key, lo,
+             hi, text);
+    return -1;
+  }
+  *out = (int)v;
+  return 0;
+}
+
+static int read_sampled(dl_config* cfg, const mjModel* m, int instance, char* err, int err_sz) {
+  const char* mode = mj_getPluginConfig(m, instance, "mode");
+  if (!mode || !*mode || !strcmp(mode, "continuous")) {
+    cfg->sampled = 0;
+  } else if (!strcmp(mode, "sampled")) {
+    cfg->sampled = 1;
+  } else {
+    snprintf(err, err_sz, "config 'mode' must be 'continuous' or 'sampled', got '%s'", mode);
+    return -1;
+  }
+  if (parse_int(&cfg->period, "period_steps", mj_getPluginConfig(m, instance, "period_steps"),
+                1, 1000000, 1, err, err_sz) ||
+      parse_int(&cfg->delay, "delay_steps", mj_getPluginConfig(m, instance, "delay_steps"), 0,
+                1000000, 0, err, err_sz) ||
+      parse_int(&cfg->sensor_delay, "sensor_delay",
+                mj_getPluginConfig(m, instance, "sensor_delay"), 0, 100000, 0, err, err_sz)) {
+    return -1;
+  }
+  const char* std = mj_getPluginConfig(m, instance, "sensor_std");
+  if (std && *std) {
+    if (parse_numbers(cfg->sensor_std, 6, "sensor_std", std, err, err_sz)) return -1;
+  } else {
+    mju_zero(cfg->sensor_std, 6);
+  }
+  cfg->noisy = 0;
+  for (int i = 0; i < 6; i++) {
+    if (cfg->sensor_std[i] < 0) {
+      snprintf(err, err_sz, "config 'sensor_std' must be >= 0, got '%s'", std);
+      return -1;
+    }
+    cfg->noisy |= cfg->sensor_std[i] > 0;
+  }
+  const char* alpha = mj_getPluginConfig(m, instance, "sensor_alpha");
+  cfg->sensor_alpha = 1;
+  if (alpha && *alpha) {
+    if (parse_numbers(&cfg->sensor_alpha, 1, "sensor_alpha", alpha, err, err_sz)) return -1;
+    if (!(cfg->sensor_alpha > 0 && cfg->sensor_alpha <= 1)) {
+      snprintf(err, err_sz, "config 'sensor_alpha' must be in (0, 1], got '%s'", alpha);
+      return -1;
+    }
+  }
+  const char* seed = mj_getPluginConfig(m, instance, "seed");
+  cfg->seed = 0;
+  if (seed && *seed) {
+    char* end;
+    errno = 0;
+    unsigned long long v = strtoull(seed, &end, 10);
+    if (end == seed || *end || errno || seed[0] == '-') {
+      snprintf(err, err_sz, "config 'seed' must be an unsigned 64-bit integer, got '%s'", seed);
+      return -1;
+    }
+    cfg->seed = (uint64_t)v;
+  }
+  // plugin_state layout
+  int nv = cfg->nv = m->nv, o = DL_SETPOINT_SIZE;
+  cfg->nqueue = cfg->delay / cfg->period + 2;  // entries alive at once, + one being added
+  if (!cfg->sampled) {
+    cfg->nstate = o;
+    return 0;
+  }
+  cfg->o_k = o++;
+  cfg->o_flag = o++;
+  cfg->o_held = o; o += nv;
+  cfg->o_qhead = o++;
+  cfg->o_qcount = o++;
+  cfg->o_queue = o; o += cfg->nqueue * (1 + nv);
+  cfg->o_primed = o++;
+  cfg->o_y = o; o += 6;
+  cfg->o_fhead = o++;
+  cfg->o_fifo = o; o += 6 * cfg->sensor_delay;
+  cfg->o_n = o++;
+  cfg->nstate = o;
+  return 0;
+}
+
 static int read_config(dl_config* cfg, const mjModel* m, int instance, char* err, int err_sz) {
   const char* strategy = mj_getPluginConfig(m, instance, "strategy");
   if (strategy && !strcmp(strategy, "pp")) {
@@ -113,7 +223,7 @@ static int read_config(dl_config* cfg, const mjModel* m, int instance, char* err
                  mj_getPluginConfig(m, instance, "grasp_site"), err, err_sz)) {
     return -1;
   }
-  return 0;
+  return read_sampled(cfg, m, instance, err, err_sz);
 }
 
 // Length of an instance's configuration bytes: NATTRIBUTE null-terminated strings.
@@ -151,7 +261,15 @@ static int refresh(dl_cache* cache, const mjModel* m, int instance, char* err, i
 }
 
 static int law_nstate(const mjModel* m, int instance) {
-  return DL_SETPOINT_SIZE;
+  char err[512];
+  dl_config cfg;
+  // a bad configuration is reported by init (which then fails the compile)
+  return read_config(&cfg, m, instance, err, sizeof(err)) ? DL_SETPOINT_SIZE : cfg.nstate;
+}
+
+// Forget the digital controller's memory (the next step is step 0 again).
+static void reset_sampled(const dl_config* cfg, mjtNum* st) {
+  mju_zero(st + DL_SETPOINT_SIZE, cfg->nstate - DL_SETPOINT_SIZE);
 }
 
 static int law_init(const mjModel* m, mjData* d, int instance) {
@@ -190,8 +308,89 @@ static void law_reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data,
   dl_cache* cache = (dl_cache*)plugin_data;
   if (cache && !refresh(cache, m, instance, err, sizeof(err))) {
     mju_copy(plugin_state, cache->cfg.setpoint, DL_SETPOINT_SIZE);
+    if (cache->cfg.sampled) reset_sampled(&cache->cfg, plugin_state);
   } else {
-    mju_zero(plugin_state, DL_SETPOINT_SIZE);
+    mju_zero(plugin_state, m->plugin_statenum[instance]);
+  }
+}
+
+// The sensor chain on one sample (sensing.py SensorPipeline.__call__): noise, filter, FIFO.
+static void sense(const dl_config* cfg, mjtNum* st, mjtNum F[6]) {
+  mjtNum* y = st + cfg->o_y;
+  mjtNum* fifo = st + cfg->o_fifo;
+  int dsens = cfg->sensor_delay;
+  if (!st[cfg->o_primed]) {  // priming: at rest before t = 0
+    st[cfg->o_primed] = 1;
+    mju_copy(y, F, 6);
+    for (int i = 0; i < dsens; i++) mju_copy(fifo + 6*i, F, 6);
+    st[cfg->o_fhead] = 0;
+  }
+  mjtNum x[6];
+  mju_copy(x, F, 6);
+  if (cfg->noisy) {
+    double z[6];
+    dl_gaussian6(z, cfg->seed, NOISE_STREAM, (uint64_t)st[cfg->o_n]);
+    for (int i = 0; i < 6; i++) x[i] = F[i] + cfg->sensor_std[i] * z[i];
+  }
+  if (cfg->sensor_alpha == 1) {
+    mju_copy(y, x, 6);
+  } else {
+    for (int i = 0; i < 6; i++) y[i] = y[i] + cfg->sensor_alpha * (x[i] - y[i]);
+  }
+  if (dsens) {
+    int head = (int)st[cfg->o_fhead];
+    mju_copy(F, fifo + 6*head, 6);
+    mju_copy(fifo + 6*head, y, 6);
+    st[cfg->o_fhead] = (head + 1) % dsens;
+  } else {
+    mju_copy(F, y, 6);
+  }
+  st[cfg->o_n] += 1;
+}
+
+// The law's joint torques at the current state for the instance's active setpoint.
+static void law_torque(mjtNum* tau, const mjModel* m, mjData* d, const dl_config* cfg,
+                       mjtNum* st, int sensed) {
+  mj_markStack(d);
+  mjtNum* J = mj_stackAllocNum(d, 12 * m->nv);
+  dl_state s;
+  dl_setpoint sp;
+  mjtNum W[2][6];
+  dl_measure(&s, J, m, d, cfg->tool_site, cfg->grasp_site, &cfg->gains);
+  if (sensed) sense(cfg, st, s.F_s);
+  dl_setpoint_unpack(&sp, st);
+  dl_law(W, &s, &sp, &cfg->gains);
+  dl_joint_torque(tau, J, W, d->qvel, m->nv, cfg->gains.joint_power_injection);
+  mj_freeStack(d);
+}
+
+// Sampled mode, once per physics step (the step's first forward pass, at the pre-step
+// state): SampledStepper._sample. The output queue is a ring of (due step, tau) entries.
+static void sample(const dl_config* cfg, const mjModel* m, mjData* d, mjtNum* st) {
+  int nv = m->nv, k = (int)st[cfg->o_k];
+  int width = 1 + nv;
+  mjtNum* queue = st + cfg->o_queue;
+  if (k % cfg->period == 0) {
+    if (k == 0) {
+      st[cfg->o_qhead] = st[cfg->o_qcount] = 0;
+      st[cfg->o_primed] = 0;
+      st[cfg->o_n] = 0;
+    }
+    int head = (int)st[cfg->o_qhead], count = (int)st[cfg->o_qcount];
+    mjtNum* slot = queue + width * ((head + count) % cfg->nqueue);
+    int sensed = cfg->noisy || cfg->sensor_alpha != 1 || cfg->sensor_delay;
+    law_torque(slot + 1, m, d, cfg, st, sensed);
+    slot[0] = k + cfg->delay;
+    if (k == 0) mju_copy(st + cfg->o_held, slot + 1, nv);  // primed history for t < delay
+    st[cfg->o_qcount] = count + 1;
+  }
+  while (st[cfg->o_qcount] > 0) {
+    int head = (int)st[cfg->o_qhead];
+    mjtNum* slot = queue + width * head;
+    if (slot[0] > k) break;
+    mju_copy(st + cfg->o_held, slot + 1, nv);
+    st[cfg->o_qhead] = (head + 1) % cfg->nqueue;
+    st[cfg->o_qcount] -= 1;
   }
 }
 
@@ -203,16 +402,18 @@ static void law_compute(const mjModel* m, mjData* d, int instance, int capabilit
   }
   const dl_config* cfg = &cache->cfg;
   int nv = m->nv;
+  mjtNum* st = d->plugin_state + m->plugin_stateadr[instance];
   mj_markStack(d);
-  mjtNum* J = mj_stackAllocNum(d, 12 * nv);
   mjtNum* tau = mj_stackAllocNum(d, nv);
-  dl_state s;
-  dl_setpoint sp;
-  mjtNum W[2][6];
-  dl_measure(&s, J, m, d, cfg->tool_site, cfg->grasp_site, &cfg->gains);
-  dl_setpoint_unpack(&sp, d->plugin_state + m->plugin_stateadr[instance]);
-  dl_law(W, &s, &sp, &cfg->gains);
-  dl_joint_torque(tau, J, W, d->qvel, nv, cfg->gains.joint_power_injection);
+  if (!cfg->sampled) {
+    law_torque(tau, m, d, cfg, st, 0);
+  } else {
+    if (!st[cfg->o_flag]) {  // first forward pass of this step
+      st[cfg->o_flag] = 1;
+      sample(cfg, m, d, st);
+    }
+    mju_copy(tau, st + cfg->o_held, nv);
+  }
   for (int a = 0; a < m->nactuator; a++) {
     if (m->actuator_plugin[a] != instance || m->actuator_trntype[a] != mjTRN_JOINT) {
       continue;
@@ -221,6 +422,18 @@ static void law_compute(const mjModel* m, mjData* d, int instance, int capabilit
     d->actuator_force[m->actuator_outadr[a]] = tau[dof];
   }
   mj_freeStack(d);
+}
+
+// End of a physics step: the next forward pass belongs to step k + 1.
+static void law_advance(const mjModel* m, mjData* d, int instance) {
+  char err[512];
+  dl_cache* cache = (dl_cache*)d->plugin_data[instance];
+  if (!cache || refresh(cache, m, instance, err, sizeof(err)) || !cache->cfg.sampled) {
+    return;
+  }
+  mjtNum* st = d->plugin_state + m->plugin_stateadr[instance];
+  st[cache->cfg.o_k] += 1;
+  st[cache->cfg.o_flag] = 0;
 }
 
 mjPLUGIN_LIB_INIT(dualarm_law) {
@@ -236,5 +449,6 @@ mjPLUGIN_LIB_INIT(dualarm_law) {
   plugin.copy = law_copy;
   plugin.reset = law_reset;
   plugin.compute = law_compute;
+  plugin.advance = law_advance;
   mjp_registerPlugin(&plugin);
 }
