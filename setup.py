@@ -68,7 +68,7 @@ setup(
         Extension(
             LIBRARY,
             sources=SOURCES,
-            depends=["dualarm_sim/native/src/law_core.h"],
+            depends=["dualarm_sim/native/src/law_core.h", "dualarm_sim/native/src/noise.h"],
             extra_compile_args=["-O2", "-std=c11", "-Wall", "-Wno-unused-parameter"],
         )
     ],

@@ -103,6 +103,18 @@ def third_party_plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     sys.modules.pop("dualarm_thirdparty", None)
 
 
+def test_third_party_plugin_has_no_compiled_backend(third_party_plugin) -> None:
+    """A Python plugin runs on the python backend: auto picks it (saying why), "compiled" is
+    refused naming the field."""
+    setup = setup_run(scenario("pp_hold", 'controller.strategy="mirror"', "run.duration=0.01"))
+    assert setup.backend == "python" and "no compiled law" in setup.backend_reason
+    with pytest.raises(ScenarioError, match=r"controller\.backend.*no compiled law") as err:
+        setup_run(
+            scenario("pp_hold", 'controller.strategy="mirror"', "controller.backend=compiled")
+        )
+    assert err.value.field == "controller.backend"
+
+
 def test_third_party_plugin_is_usable_by_strategy(third_party_plugin, tmp_path: Path) -> None:
     """A plugin of another distribution runs through controller.strategy; being the PP law, it
     must reproduce the pp run bit for bit (which also shows nothing else depends on the name)."""

@@ -403,3 +403,31 @@ def test_sampled_digital_controller_matches_python(integrator: str, extra: list[
         assert np.max(np.abs(a - b)) <= REL_TRAJECTORY * np.max(np.abs(a)), series
     # the force step moved the loop (so the comparison is not of two resting states)
     assert np.ptp(r["compiled"].monitor.F_s[:, :3]) > 1.0
+
+
+def test_model_xml_alone_runs_the_closed_loop_in_a_fresh_process(tmp_path) -> None:
+    """A compiled run's model.xml names the plugin and carries its whole configuration: a
+    fresh process that loads the library (the precondition) and steps it from the home
+    keyframe reproduces the run's first 50 steps bit for bit, with no dualarm code in the
+    loop."""
+    result = run(load_scenario("pp_hold", ["run.duration=0.05"]), out_dir=tmp_path / "run")
+    assert result.setup.backend == "compiled"
+    script = (
+        "import sys, mujoco, numpy as np\n"
+        "from dualarm_sim.native import load_plugin\n"
+        "assert load_plugin().loaded\n"
+        "m = mujoco.MjModel.from_xml_path(sys.argv[1])\n"
+        "d = mujoco.MjData(m)\n"
+        "mujoco.mj_resetDataKeyframe(m, d, m.key('home').id)\n"
+        "d.qvel[:] = np.array(sys.argv[2].split(','), dtype=float)\n"
+        "for _ in range(50):\n"
+        "    mujoco.mj_step(m, d)\n"
+        "print(','.join(repr(float(x)) for x in d.qpos))\n"
+    )
+    qvel0 = ",".join(repr(float(x)) for x in result.monitor.qvel[0])
+    proc = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "run" / "model.xml"), qvel0],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    qpos = np.array(proc.stdout.strip().split(","), dtype=float)
+    np.testing.assert_array_equal(qpos, result.monitor.qpos[50])
