@@ -11,8 +11,11 @@ gravity compensation itself (controllers/base.py). An action is held (zero-order
 Execution: the env steps with the runner's own digital controller, a ``SampledStepper`` at one
 sample per physics step and no delay (split step for Euler/implicitfast, mj_fwdPosition +
 mj_fwdVelocity then mj_step for RK4), driving `PolicyFollower`, the scenario's controller
-with its follower row replaced by the action; no control callback is installed. It runs on
-the python backend (its motors take ``data.ctrl``). So the leader is
+with its follower row replaced by the action; no control callback is installed. On the
+compiled backend (``controller.backend``, default auto: when the library loads and the
+strategy has a compiled law) the same digital controller runs inside mj_step as the law
+plugin in sampled mode (period 1, no delay) with the follower wrench taken from its state,
+which the env writes before each physics step. So the leader is
 sampled once per physics step with no delay, whatever ``controller.mode`` says: a continuous
 scenario runs its leader as ``mode = "sampled"`` at ``rate_hz = 1/timestep`` would, and a
 sampled scenario with a slower rate or a delay is refused (ScenarioError), because the env
@@ -51,12 +54,15 @@ Example, the paper's PF follower law (4.47) as a policy::
     print(ts.observation["sensed_wrench"][:3], ts.discount, env.divergence_reason)
 
 With ``control_steps=1`` and the scenario run as ``controller.mode = "sampled"``,
-``rate_hz = 1/timestep``, this loop reproduces `runner.run` bit for bit (tests/test_env.py).
+``rate_hz = 1/timestep``, this loop reproduces `runner.run` on the same backend (python: bit
+for bit; compiled: to 1e-9, the policy's F_s being numpy's and the plugin's C's;
+tests/test_env.py).
 Held at 100 Hz (``control_steps=10``) the same law no longer settles: sampling matters.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 
@@ -65,11 +71,12 @@ import mujoco
 import numpy as np
 from dm_env import specs
 
-from dualarm_sim.build import RunSetup, setup_run
+from dualarm_sim.build import RunSetup, initial_data, setup_run
 from dualarm_sim.controllers.base import Controller
 from dualarm_sim.controllers.execution import SampledStepper
 from dualarm_sim.controllers.measure import ArmsState, measure
 from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.native.backend import CompiledStepper, compiled_scene, compiled_unavailable
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.runner import divergence
 from dualarm_sim.scenario import (
@@ -149,14 +156,9 @@ class DualArmEnv(dm_env.Environment):
         if control_steps < 1:
             raise ValueError(f"control_steps must be an int >= 1, got {control_steps}")
         self.control_steps = int(control_steps)
-        # The env writes the arms' torques from Python every step (the policy's wrench), so
-        # the law must not also run inside the model: the python backend's plain motors.
-        if scenario.controller.backend == "compiled":
-            raise ScenarioError(
-                "controller.backend",
-                "controller.backend: DualArmEnv drives the arms from Python (the policy's "
-                'wrench each step); use "python" or "auto"',
-            )
+        requested = scenario.controller.backend
+        # Built on the python backend first (its stepper carries what is checked below), then
+        # moved to the compiled model if that backend is asked for and available.
         scenario = _with_overrides(scenario, ['controller.backend="python"'])
         self.setup: RunSetup = setup_run(scenario)
         stepper = self.setup.stepper
@@ -176,6 +178,15 @@ class DualArmEnv(dm_env.Environment):
             )
         self.scenario = scenario
         self._h = float(scenario.model.timestep)
+        if requested != "python":
+            why_not = compiled_unavailable(type(self.setup.controller), "sampled")
+            if why_not is None:
+                self.setup = self._compiled(self.setup)
+            elif requested == "compiled":
+                raise ScenarioError(
+                    "controller.backend",
+                    f'controller.backend: "compiled" is unavailable: {why_not}',
+                )
         self._policy = PolicyFollower(self.setup.controller)
         self._stepper = SampledStepper(self._policy, period_steps=1, delay_steps=0)
         self._initial = mujoco.MjData(self.model)
@@ -189,6 +200,25 @@ class DualArmEnv(dm_env.Environment):
         )
         self._observation_spec = OrderedDict(
             (name, specs.Array((n,), np.float64, name=name)) for name, n in OBSERVATION_FIELDS
+        )
+
+    @staticmethod
+    def _compiled(setup: RunSetup) -> RunSetup:
+        """``setup`` on the compiled model: the law plugin as a digital controller at one
+        sample per physics step with no delay, its follower wrench external."""
+        ctl = setup.controller
+        scene = compiled_scene(
+            setup.scene, ctl, ctl.references.at(0.0), sampled=(1, 0), external_follower=True
+        )
+        controller = type(ctl)(scene, ctl.gains, ctl.references)
+        return dataclasses.replace(
+            setup,
+            scene=scene,
+            controller=controller,
+            stepper=CompiledStepper(controller, scene.model, sampled=(1, 0)),
+            data=initial_data(setup.scenario, scene),
+            backend="compiled",
+            backend_reason="DualArmEnv: compiled law library loaded",
         )
 
     # ------------------------------------------------------------------- the world it wraps
@@ -284,10 +314,15 @@ class DualArmEnv(dm_env.Environment):
         run bit for bit: it is the same stepper, and W_2 = kf (F_d + F_s) equals the law's
         kf (F_d - (-F_s)) exactly (IEEE negation is exact).
         """
-        self._policy.follower_wrench = W_2
-        self._policy.set_time(self._k * self._h)
-        self.setup.controller.set_time(self._k * self._h)
-        self._stepper.step(self.model, self.data, self._k)
+        t = self._k * self._h
+        self.setup.controller.set_time(t)
+        if isinstance(self.setup.stepper, CompiledStepper):
+            self.setup.stepper.write_follower_wrench(self.data, W_2)
+            self.setup.stepper.step(self.model, self.data, self._k)
+        else:
+            self._policy.follower_wrench = W_2
+            self._policy.set_time(t)
+            self._stepper.step(self.model, self.data, self._k)
         self._k += 1
 
     def _observe(self) -> OrderedDict[str, np.ndarray]:

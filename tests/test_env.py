@@ -108,7 +108,7 @@ def test_pf_policy_reproduces_builtin_pf_sampled_run_exactly(tmp_path) -> None:
         result = run(builtin, out_dir=tmp_path / integrator)
         assert result.summary["status"] == "completed"
 
-        env = DualArmEnv(scenario, overrides=["run.duration=2.0"])
+        env = DualArmEnv(scenario, overrides=["run.duration=2.0", "controller.backend=python"])
         ts = env.reset()
         while not ts.last():
             ts = env.step(pf_policy(env, ts.observation))
@@ -191,3 +191,38 @@ def test_a_sensor_chain_is_refused() -> None:
     instead of silently ignoring them."""
     with pytest.raises(ScenarioError, match="sensor"):
         DualArmEnv("realistic_sensor")
+
+
+def test_compiled_and_python_envs_agree(tmp_path) -> None:
+    """The env on the compiled backend (the law plugin as a period-1 digital controller with
+    an external follower wrench) against the python one, RK4 and implicitfast, the PF policy
+    at every physics step over a force step: observations to 1e-9 of their scale (the
+    backends' round-off, amplified by the loop, stays ~1e-13), and it matches the built-in
+    compiled sampled run like the python env matches the python one (to 1e-9 here: the policy
+    computes F_s in numpy, the plugin in C)."""
+    for integrator in ("RK4", "implicitfast"):
+        over = [f'model.integrator="{integrator}"', "run.duration=0.3"]
+        over += ["controller.force_steps=[{t = 0.1, force = 20.0}]"]
+        envs = {b: DualArmEnv("pf_hold", overrides=[*over, f"controller.backend={b}"])
+                for b in ("python", "compiled")}  # fmt: skip
+        assert envs["compiled"].setup.backend == "compiled"
+        final = {}
+        for b, env in envs.items():
+            ts = env.reset()
+            while not ts.last():
+                ts = env.step(pf_policy(env, ts.observation))
+            final[b] = ts.observation
+        for key, value in final["python"].items():
+            scale = max(float(np.max(np.abs(value))), 1e-3)
+            assert np.max(np.abs(final["compiled"][key] - value)) <= 1e-9 * scale, key
+        builtin = run(
+            load_scenario(
+                "pf_hold",
+                [*over, 'controller.mode="sampled"', "controller.backend=compiled",
+                 f"controller.rate_hz={1 / envs['compiled'].setup.scenario.model.timestep}"],
+            ),
+            out_dir=tmp_path / integrator,
+        )  # fmt: skip
+        # the env held each action for 1 step (control_steps=1), as the period-1 controller
+        d = np.max(np.abs(envs["compiled"].data.qpos - builtin.setup.data.qpos))
+        assert d <= 1e-9

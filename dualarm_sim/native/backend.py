@@ -27,6 +27,7 @@ from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.controllers.sensing import SensorParams
 from dualarm_sim.native.loader import load_plugin
 from dualarm_sim.native.mjcf import (
+    EXTERNAL_WRENCH,
     INSTANCE_NAME,
     SETPOINT_SIZE,
     flat_setpoint,
@@ -91,6 +92,7 @@ def compiled_scene(
     *,
     sampled: tuple[int, int] | None = None,
     sensor: SensorParams | None = None,
+    external_follower: bool = False,
 ) -> Scene:
     """The scene with the arms' actuators driven by the law plugin configured for
     ``controller`` (its gains and class), starting from ``setpoint``; ``sampled`` =
@@ -115,6 +117,7 @@ def compiled_scene(
         setpoint=setpoint,
         sampled=sampled,
         sensor=sensor,
+        external_follower=external_follower,
     )
     xml = with_law_plugin(scene.xml, config, names)
     model = compile_model(xml)
@@ -157,7 +160,9 @@ class CompiledStepper:
     plugin state when it changed, and at step 0 (a reset may have restored the initial one).
     ``mode`` is "continuous" or "sampled"; sampled steppers carry ``period_steps`` and
     ``delay_steps`` like SampledStepper. Step k must follow a reset (k = 0) or step k - 1,
-    as in the runner: the plugin counts the steps since the reset itself.
+    as in the runner: the plugin counts the steps since the reset itself, and samples in the
+    first forward pass after a step (so an extra mj_forward of the live data between two steps
+    would take the next step's sample there, at the same state).
     """
 
     def __init__(
@@ -181,6 +186,11 @@ class CompiledStepper:
         """Make ``setpoint`` the one the plugin acts on in ``data``."""
         data.plugin_state[self._state] = flat_setpoint(setpoint)
         self._written = setpoint
+
+    def write_follower_wrench(self, data: mujoco.MjData, W_2: np.ndarray) -> None:
+        """The follower wrench (6,) [N, N m] of a plugin configured with an external one."""
+        start = self._state.start
+        data.plugin_state[start + EXTERNAL_WRENCH.start : start + EXTERNAL_WRENCH.stop] = W_2
 
     def setpoint_in(self, data: mujoco.MjData) -> np.ndarray:
         """The setpoint the plugin acts on in ``data``, (30,) (mjcf.flat_setpoint layout)."""

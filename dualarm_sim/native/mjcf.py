@@ -24,6 +24,8 @@ from dualarm_sim.native.loader import PLUGIN_NAME
 
 INSTANCE_NAME = "law"
 SETPOINT_SIZE = 30  # p_1d (3), R_1d (9), p_2d (3), R_2d (9), F_d (6): law_core.h
+#: plugin-state slice (from the instance's address) of an external follower wrench
+EXTERNAL_WRENCH = slice(SETPOINT_SIZE, SETPOINT_SIZE + 6)
 
 
 def _fmt(values: object) -> str:
@@ -45,6 +47,7 @@ def law_config(
     setpoint: Setpoint,
     sampled: tuple[int, int] | None = None,
     sensor: SensorParams | None = None,
+    external_follower: bool = False,
 ) -> dict[str, str]:
     """The plugin's configuration: strategy "pp" | "pf", gains (controllers/base.py Gains),
     sensor stiffnesses ks [N/m], kr [N m/rad], site names (leader tool, follower tool, load
@@ -52,6 +55,8 @@ def law_config(
 
     ``sampled``: (period_steps, delay_steps) of a digital controller (None: continuous);
     ``sensor``: its sensor chain (controllers/sensing.py), None or inactive = the true wrench.
+    ``external_follower``: the follower's wrench W_2 is read from the plugin state (6 numbers
+    after the setpoint, `EXTERNAL_WRENCH`), written from outside (DualArmEnv's policy).
     """
     digital: dict[str, str] = {}
     if sampled is not None:
@@ -67,6 +72,8 @@ def law_config(
                 "sensor_delay": str(int(sensor.delay_samples)),
                 "seed": str(sensor.seed & MASK),
             }
+    if external_follower:
+        digital["follower_wrench"] = "external"
     return {
         "strategy": strategy,
         "kp": _fmt(gains.kp),

@@ -14,9 +14,12 @@
 // period_steps (>= 1), delay_steps (>= 0), sensor_std (6: noise std per wrench component),
 // sensor_alpha (filter gain in (0, 1]; 1 = off), sensor_delay (samples >= 0), seed (uint64).
 //
+// follower_wrench ("law" | "external"): "external" takes the follower's tool wrench W_2 from
+// the state (6 numbers after the setpoint, written from outside, e.g. by a learned policy).
+//
 // State (plugin_state, so mj_getState/mj_setState carry the whole closed loop): the active
 // setpoint (30), set to the configured one on every reset (the Python runner rewrites it at
-// step boundaries); in sampled mode also the step counter, the held torque (nv), the output
+// step boundaries); the external follower wrench (6, zero on reset) if configured; in sampled mode also the step counter, the held torque (nv), the output
 // delay queue, and the sensor chain (filter output, FIFO, sample counter of the noise).
 //
 // The parsed configuration is cached per mjData, keyed by the model pointer AND the bytes of
@@ -39,7 +42,7 @@ static const char* const kAttributes[] = {
   "strategy", "kp", "kv", "kp_rot", "kv_rot", "kf", "follower_kv", "follower_kv_rot",
   "joint_power_injection", "ks", "kr", "leader_site", "follower_site", "grasp_site",
   "setpoint", "mode", "period_steps", "delay_steps", "sensor_std", "sensor_alpha",
-  "sensor_delay", "seed",
+  "sensor_delay", "seed", "follower_wrench",
 };
 #define NOISE_STREAM 1  // controllers/sensing.py NOISE_STREAM
 #define NATTRIBUTE ((int)(sizeof(kAttributes) / sizeof(kAttributes[0])))
@@ -50,6 +53,7 @@ typedef struct {
   mjtNum setpoint[DL_SETPOINT_SIZE];
   // digital controller (sampled mode)
   int sampled, period, delay, sensor_delay, noisy;
+  int external;  // follower_wrench = "external": W_2 is read from the state, not the law
   mjtNum sensor_std[6], sensor_alpha;
   uint64_t seed;
   // plugin_state layout (offsets from the instance's address)
@@ -169,7 +173,17 @@ static int read_sampled(dl_config* cfg, const mjModel* m, int instance, char* er
     cfg->seed = (uint64_t)v;
   }
   // plugin_state layout
-  int nv = cfg->nv = m->nv, o = DL_SETPOINT_SIZE;
+  const char* follower = mj_getPluginConfig(m, instance, "follower_wrench");
+  if (!follower || !*follower || !strcmp(follower, "law")) {
+    cfg->external = 0;
+  } else if (!strcmp(follower, "external")) {
+    cfg->external = 1;
+  } else {
+    snprintf(err, err_sz, "config 'follower_wrench' must be 'law' or 'external', got '%s'",
+             follower);
+    return -1;
+  }
+  int nv = cfg->nv = m->nv, o = DL_SETPOINT_SIZE + 6 * cfg->external;
   cfg->nqueue = cfg->delay / cfg->period + 2;  // entries alive at once, + one being added
   if (!cfg->sampled) {
     cfg->nstate = o;
@@ -267,7 +281,8 @@ static int law_nstate(const mjModel* m, int instance) {
   return read_config(&cfg, m, instance, err, sizeof(err)) ? DL_SETPOINT_SIZE : cfg.nstate;
 }
 
-// Forget the digital controller's memory (the next step is step 0 again).
+// Zero everything after the setpoint: the external wrench and the digital controller's
+// memory (the next step is step 0 again).
 static void reset_sampled(const dl_config* cfg, mjtNum* st) {
   mju_zero(st + DL_SETPOINT_SIZE, cfg->nstate - DL_SETPOINT_SIZE);
 }
@@ -308,7 +323,7 @@ static void law_reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data,
   dl_cache* cache = (dl_cache*)plugin_data;
   if (cache && !refresh(cache, m, instance, err, sizeof(err))) {
     mju_copy(plugin_state, cache->cfg.setpoint, DL_SETPOINT_SIZE);
-    if (cache->cfg.sampled) reset_sampled(&cache->cfg, plugin_state);
+    reset_sampled(&cache->cfg, plugin_state);
   } else {
     mju_zero(plugin_state, m->plugin_statenum[instance]);
   }
@@ -360,6 +375,9 @@ static void law_torque(mjtNum* tau, const mjModel* m, mjData* d, const dl_config
   if (sensed) sense(cfg, st, s.F_s);
   dl_setpoint_unpack(&sp, st);
   dl_law(W, &s, &sp, &cfg->gains);
+  if (cfg->external) {  // an outside follower wrench (a policy), right after the setpoint
+    mju_copy(W[1], st + DL_SETPOINT_SIZE, 6);
+  }
   dl_joint_torque(tau, J, W, d->qvel, m->nv, cfg->gains.joint_power_injection);
   mj_freeStack(d);
 }
