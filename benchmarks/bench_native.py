@@ -6,6 +6,7 @@ For each integrator: the plain model (motors, no callback, ctrl 0) and the compi
 (the law plugin driving the same actuators) step 2000 steps alternately, ``--rounds`` times;
 the printed ratio is the median of the per-round ratios, which a drifting machine load
 affects far less than separate medians. The issue's target: <= 1.10 on both integrators.
+Last, the cost of one law evaluation: paired mj_forward on the two models, the difference.
 """
 
 from __future__ import annotations
@@ -20,10 +21,10 @@ from dualarm_sim.build import setup_run
 from dualarm_sim.scenario import load_scenario
 
 
-def _loop(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> float:
+def _loop(model: mujoco.MjModel, data: mujoco.MjData, steps: int, fn=mujoco.mj_step) -> float:
     t0 = time.perf_counter()
     for _ in range(steps):
-        mujoco.mj_step(model, data)
+        fn(model, data)
     return (time.perf_counter() - t0) / steps * 1e6
 
 
@@ -54,6 +55,19 @@ def main() -> None:
             f"{integrator:14s} {statistics.median(raw):8.1f} {statistics.median(compiled):12.1f}"
             f" {ratio:7.3f}"
         )
+    # One law evaluation: mj_forward (one actuation stage) on the two models, paired.
+    setups = {
+        b: setup_run(load_scenario("pp_hold", [f"controller.backend={b}"]))
+        for b in ("python", "compiled")
+    }
+    extra = []
+    for _ in range(args.rounds):
+        r, c = (
+            _loop(setups[b].scene.model, setups[b].data, args.steps, mujoco.mj_forward)
+            for b in ("python", "compiled")
+        )
+        extra.append(c - r)
+    print(f"one compiled law evaluation (mj_forward, paired): {statistics.median(extra):.2f} us")
 
 
 if __name__ == "__main__":
