@@ -11,6 +11,7 @@ stays ~1e-13 relative; 1e-9 (the issue's bound) is four decades below a real cha
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -296,7 +297,7 @@ def test_missing_library_falls_back_and_compiled_is_refused(tmp_path, monkeypatc
     proc = subprocess.run(
         [sys.executable, "-m", "dualarm_sim.cli", "run", "pp_hold", "--out", str(out),
          "--set", "controller.backend=compiled", "--set", "run.duration=0.01"],
-        env={**__import__("os").environ, loader.ENV_OVERRIDE: str(missing)},
+        env={**os.environ, loader.ENV_OVERRIDE: str(missing)},
         capture_output=True, text=True, check=False,
     )  # fmt: skip
     assert proc.returncode == 2, proc.stderr
@@ -431,3 +432,22 @@ def test_model_xml_alone_runs_the_closed_loop_in_a_fresh_process(tmp_path) -> No
     )  # fmt: skip
     qpos = np.array(proc.stdout.strip().split(","), dtype=float)
     np.testing.assert_array_equal(qpos, result.monitor.qpos[50])
+
+
+def test_info_says_which_backend_and_why(tmp_path) -> None:
+    """`dualarm info` names the backend a run would get and why: compiled with the library,
+    python with the loader's reason when it is missing."""
+
+    def info(*extra: str, env: dict[str, str] | None = None) -> str:
+        proc = subprocess.run(
+            [sys.executable, "-m", "dualarm_sim.cli", "info", *extra],
+            capture_output=True, text=True, check=True, env=env,
+        )  # fmt: skip
+        (line,) = [x for x in proc.stdout.splitlines() if "controller backend" in x]
+        return line
+
+    assert "compiled (controller.backend = 'auto')" in info()
+    assert 'python (controller.backend = "python")' in info("--set", "controller.backend=python")
+    missing = str(tmp_path / "libnothing.so")
+    line = info(env={**os.environ, loader.ENV_OVERRIDE: missing})
+    assert "python (auto: compiled law library not built" in line and missing in line
