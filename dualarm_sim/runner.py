@@ -27,6 +27,7 @@ from dualarm_sim.controllers.execution import SampledStepper, control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor, MonitorSeries
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.monitor.verdict import Verdict, decide
+from dualarm_sim.native.backend import CompiledStepper
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.scenario import Scenario, ScenarioError, scenario_to_toml
 from dualarm_sim.version import __version__
@@ -202,14 +203,19 @@ def run(
     wall = 0.0
     try:
         # Sampled mode runs with no callback installed: a foreign one would overwrite the hold.
-        with control_callback(setup.controller if stepper.mode == "continuous" else None):
+        # The compiled backend's law is inside the model (an engine plugin): no callback.
+        in_step = stepper.mode == "continuous" and setup.backend == "python"
+        with control_callback(setup.controller if in_step else None):
             observe(0)
             t0 = time.perf_counter()
             for k in range(setup.n_steps):
                 setup.controller.set_time(k * h)
                 stepper.step(model, data, k)
-                if seen is not None and isinstance(stepper, SampledStepper):
-                    seen[k] = stepper.seen  # state k's held sample (taken in step k if due)
+                if seen is not None:  # state k's held sample (taken in step k if due)
+                    if isinstance(stepper, SampledStepper):
+                        seen[k] = stepper.seen
+                    elif isinstance(stepper, CompiledStepper):
+                        seen[k] = stepper.seen(data)
                 steps = k + 1
                 reason = divergence(data)
                 if reason is not None:
@@ -300,6 +306,8 @@ def _summary(
         "status": status,
         "strategy": sc.controller.strategy,
         "mode": sc.controller.mode,
+        "backend": setup.backend,
+        "backend_reason": setup.backend_reason,
         "integrator": sc.model.integrator,
         "timestep": sc.model.timestep,
         "steps": steps,

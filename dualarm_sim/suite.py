@@ -22,13 +22,18 @@ map them, ``tau = J_1^T W_1 + J_2^T W_2`` (plus ``testing.joint_power_injection`
 the gravity compensation itself (controllers/base.py). An action is held (zero-order hold) for
 ``control_steps`` physics steps; the leader's law is re-evaluated before each of them.
 
-Execution: `physics_step` (the one function that advances the physics) writes ``data.ctrl``
-between physics steps exactly as the runner's ``SampledStepper`` does (split step for
-Euler/implicitfast, mj_fwdPosition + mj_fwdVelocity then mj_step for RK4); no control callback
-is installed. So the leader is sampled once per physics step with no delay, whatever
-``controller.mode`` says: a continuous scenario runs its leader as ``mode = "sampled"`` at
-``rate_hz = 1/timestep`` would, and a sampled scenario with a slower rate or a delay is refused
-(ScenarioError), because the environment would not model it.
+Execution: `FollowerStepper` (the one place that advances the environment's physics) steps
+with the runner's own digital controller, a ``SampledStepper`` at one sample per physics step
+and no delay (split step for Euler/implicitfast, mj_fwdPosition + mj_fwdVelocity then mj_step
+for RK4), driving `PolicyFollower`, the scenario's controller with its follower row replaced by
+the action; no control callback is installed. On the compiled backend (``controller.backend``,
+default auto: when the library loads and the strategy has a compiled law) the same digital
+controller runs inside mj_step as the law plugin in sampled mode (period 1, no delay) with the
+follower wrench taken from its plugin state, written before each physics step. So the leader
+is sampled once per physics step with no delay, whatever ``controller.mode`` says: a
+continuous scenario runs its leader as ``mode = "sampled"`` at ``rate_hz = 1/timestep`` would,
+and a sampled scenario with a slower rate or a delay is refused (ScenarioError), because the
+environment would not model it.
 
 Observation (OrderedDict of float64 arrays), at the state the step ends in:
 
@@ -59,6 +64,7 @@ it is missing.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import OrderedDict
 from collections.abc import Mapping
@@ -69,10 +75,13 @@ import mujoco
 import numpy as np
 
 from dualarm_sim.api import Overrides, resolve_scenario
-from dualarm_sim.build import RunSetup, setup_run
-from dualarm_sim.controllers.base import Controller, measure
+from dualarm_sim.build import RunSetup, initial_data, setup_run
+from dualarm_sim.controllers.base import Controller
 from dualarm_sim.controllers.execution import SampledStepper
+from dualarm_sim.controllers.measure import ArmsState, measure
+from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.errors import DualArmError
+from dualarm_sim.native.backend import CompiledStepper, compiled_scene, compiled_unavailable
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.runner import divergence
 from dualarm_sim.scenario import Scenario, ScenarioError
@@ -88,7 +97,14 @@ except ImportError as _missing:  # the [rl] extra is not installed
 else:
     _IMPORT_ERROR = None
 
-__all__ = ["OBSERVATION_FIELDS", "DualArmPhysics", "DualArmTask", "load", "physics_step"]
+__all__ = [
+    "OBSERVATION_FIELDS",
+    "DualArmPhysics",
+    "DualArmTask",
+    "FollowerStepper",
+    "PolicyFollower",
+    "load",
+]
 
 #: (name, shape) of every observation entry, in order; units in the module docstring.
 OBSERVATION_FIELDS: tuple[tuple[str, int], ...] = (
@@ -113,38 +129,76 @@ def _require_dm_control() -> None:
         )
 
 
-def physics_step(
-    model: mujoco.MjModel, data: mujoco.MjData, controller: Controller, W_2: np.ndarray, t: float
-) -> None:
-    """One physics step: the leader law at time ``t`` [s] and the follower wrench ``W_2`` (6,)
-    [N, N m] -> tau (nv,) [N m], written into ctrl, then integrate.
+class PolicyFollower(Controller):
+    """The scenario's controller with the follower's wrench W_2 (6,) [N, N m] set from outside
+    (the policy's action, `follower_wrench`); the leader keeps the scenario's law."""
 
-    The same sequence as SampledStepper(period_steps=1, delay_steps=0), so a policy that
-    computes the built-in follower law reproduces the built-in run bit for bit.
+    def __init__(self, inner: Controller) -> None:
+        super().__init__(inner.scene, inner.gains, inner.references)
+        self.inner = inner
+        self.follower_wrench = np.zeros(6)
+
+    def law(self, state: ArmsState, setpoint: Setpoint) -> np.ndarray:
+        W = np.array(self.inner.law(state, setpoint), dtype=float)
+        W[..., 1, :] = self.follower_wrench
+        return W
+
+
+class FollowerStepper:
+    """One physics step of the digital controller (period 1, no delay) with the follower's
+    wrench W_2 held: the runner's `SampledStepper` on the python backend, the law plugin's
+    sampled mode (`CompiledStepper`, external follower wrench) on the compiled one.
+
+    So a policy that computes the built-in follower law reproduces the built-in sampled run
+    bit for bit on the python backend (the same stepper; W_2 = kf (F_d + F_s) equals the law's
+    kf (F_d - (-F_s)) exactly, IEEE negation being exact), and to round-off on the compiled one.
     """
-    split = model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
-    controller.set_time(t)
-    if split:
-        mujoco.mj_step1(model, data)
-    else:
-        mujoco.mj_fwdPosition(model, data)
-        mujoco.mj_fwdVelocity(model, data)
-    out = controller.evaluate(model, data)
-    W = out.W.copy()
-    W[1] = W_2
-    tau = np.einsum("aij,ai->j", out.state.J, W)  # as Controller.evaluate maps W
-    if controller.gains.joint_power_injection:
-        tau += controller.gains.joint_power_injection * out.state.qvel
-    controller.write(data, tau)
-    if split:
-        mujoco.mj_step2(model, data)
-    else:
-        mujoco.mj_step(model, data)
+
+    def __init__(self, setup: RunSetup) -> None:
+        self.setup = setup
+        self._h = float(setup.scene.model.opt.timestep)
+        self._policy = PolicyFollower(setup.controller)
+        self._sampled = SampledStepper(self._policy, period_steps=1, delay_steps=0)
+
+    def step(self, model: mujoco.MjModel, data: mujoco.MjData, W_2: np.ndarray, k: int) -> None:
+        """Advance physics step k (0-based) with the follower wrench ``W_2`` (6,) [N, N m]."""
+        t = k * self._h
+        self.setup.controller.set_time(t)
+        stepper = self.setup.stepper
+        if isinstance(stepper, CompiledStepper):
+            stepper.write_follower_wrench(data, W_2)
+            stepper.step(model, data, k)
+        else:
+            self._policy.follower_wrench = W_2
+            self._policy.set_time(t)
+            self._sampled.step(model, data, k)
+
+
+def _compiled(setup: RunSetup) -> RunSetup:
+    """``setup`` on the compiled model: the law plugin as a digital controller at one sample
+    per physics step with no delay, its follower wrench external."""
+    ctl = setup.controller
+    scene = compiled_scene(
+        setup.scene, ctl, ctl.references.at(0.0), sampled=(1, 0), external_follower=True
+    )
+    controller = type(ctl)(scene, ctl.gains, ctl.references)
+    return dataclasses.replace(
+        setup,
+        scene=scene,
+        controller=controller,
+        stepper=CompiledStepper(controller, scene.model, sampled=(1, 0)),
+        data=initial_data(setup.scenario, scene),
+        backend="compiled",
+        backend_reason="environment: compiled law library loaded",
+    )
 
 
 def _checked_setup(scenario: Scenario) -> RunSetup:
-    """`setup_run`, refusing what the environment would not model (ScenarioError)."""
-    setup = setup_run(scenario)
+    """`setup_run`, refusing what the environment would not model (ScenarioError), on the
+    backend the scenario asks for (built on python first: its stepper carries what is
+    checked here; then moved to the compiled model when that is asked for and available)."""
+    requested = scenario.controller.backend
+    setup = setup_run(resolve_scenario(scenario, ['controller.backend="python"']))
     stepper = setup.stepper
     if getattr(stepper, "sensor", None) is not None:
         raise ScenarioError(
@@ -160,6 +214,14 @@ def _checked_setup(scenario: Scenario) -> RunSetup:
             f"controller.rate_hz = {1 / dt:g} (1/model.timestep) and controller.delay_ms = 0, "
             'or controller.mode = "continuous"',
         )
+    if requested != "python":
+        why_not = compiled_unavailable(type(setup.controller), "sampled")
+        if why_not is None:
+            return _compiled(setup)
+        if requested == "compiled":
+            raise ScenarioError(
+                "controller.backend", f'controller.backend: "compiled" is unavailable: {why_not}'
+            )
     return setup
 
 
@@ -196,6 +258,7 @@ if _IMPORT_ERROR is None:
             mujoco.mj_copyData(self._initial, setup.scene.model, setup.data)
             self._k = 0  # physics steps taken this episode
             self._W_2 = np.zeros(6)
+            self._stepper = FollowerStepper(setup)
             self.divergence_reason: str | None = None
             bound = np.array([MAX_FORCE] * 3 + [MAX_TORQUE] * 3)
             self._action_spec = specs.BoundedArray(
@@ -267,7 +330,7 @@ if _IMPORT_ERROR is None:
             at a divergence (whose reason it records)."""
             m, d = physics.model.ptr, physics.data.ptr
             for _ in range(min(int(nstep), self.setup.n_steps - self._k)):
-                physics_step(m, d, self.setup.controller, self._W_2, self._k * self._h)
+                self._stepper.step(m, d, self._W_2, self._k)
                 self._k += 1
                 self.divergence_reason = divergence(d)
                 if self.divergence_reason is not None:

@@ -103,6 +103,18 @@ def third_party_plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     sys.modules.pop("dualarm_thirdparty", None)
 
 
+def test_third_party_plugin_has_no_compiled_backend(third_party_plugin) -> None:
+    """A Python plugin runs on the python backend: auto picks it (saying why), "compiled" is
+    refused naming the field."""
+    setup = setup_run(scenario("pp_hold", 'controller.strategy="mirror"', "run.duration=0.01"))
+    assert setup.backend == "python" and "no compiled law" in setup.backend_reason
+    with pytest.raises(ScenarioError, match=r"controller\.backend.*no compiled law") as err:
+        setup_run(
+            scenario("pp_hold", 'controller.strategy="mirror"', "controller.backend=compiled")
+        )
+    assert err.value.field == "controller.backend"
+
+
 def test_third_party_plugin_is_usable_by_strategy(third_party_plugin, tmp_path: Path) -> None:
     """A plugin of another distribution runs through controller.strategy; being the PP law, it
     must reproduce the pp run bit for bit (which also shows nothing else depends on the name)."""
@@ -113,7 +125,9 @@ def test_third_party_plugin_is_usable_by_strategy(third_party_plugin, tmp_path: 
     assert len(calls) == 4 * 200
     assert type(mirror.setup.controller).__name__ == "Mirror"
     assert mirror.summary["strategy"] == "mirror" and mirror.summary["status"] == "completed"
-    pp = run(scenario("pp_hold", *over), out_dir=tmp_path / "p")
+    # third-party plugins run on the python backend; bit for bit against the same backend
+    assert mirror.setup.backend == "python"
+    pp = run(scenario("pp_hold", *over, "controller.backend=python"), out_dir=tmp_path / "p")
     assert final_state(mirror) == final_state(pp)
     assert mirror.summary["final_sensor_force_N"] == pp.summary["final_sensor_force_N"]
 
@@ -298,6 +312,9 @@ def _sampled(integrator: str, dt: float = 1e-3, rate: float | None = None, dur: 
         f"model.timestep={dt}",
         'controller.mode="sampled"',
         f"controller.rate_hz={1 / dt if rate is None else rate}",
+        # these tests pin SampledStepper's semantics bit for bit (its python implementation;
+        # tests/test_native.py ties the compiled digital controller to it)
+        "controller.backend=python",
     )
 
 
@@ -313,9 +330,13 @@ def test_sampled_every_step_is_the_split_step_and_the_continuous_law(
     assert isinstance(r.setup.stepper, SampledStepper) and r.setup.stepper.period_steps == 1
     assert final_state(r) == _state(_manual(s, _split_step))
     cont = run(
-        scenario("pp_hold", "run.duration=0.2", f'model.integrator="{integrator}"'),
+        # bit for bit against the same (python) law; tests/test_native.py ties the backends
+        scenario(
+            "pp_hold", "run.duration=0.2", f'model.integrator="{integrator}"',
+            "controller.backend=python",
+        ),
         out_dir=tmp_path / "c",
-    )
+    )  # fmt: skip
     assert isinstance(cont.setup.stepper, ContinuousStepper)
     assert final_state(cont) == final_state(r)
 
@@ -397,7 +418,10 @@ class _Probe:
 
         def step(model, data, k):
             inner(model, data, k)
-            self.steps.append((d.qfrc_actuator.copy(), d.ctrl.copy(), d.qfrc_gravcomp.copy()))
+            # the commanded torque: actuator_force (= ctrl for the python backend's motors,
+            # the law plugin's output on the compiled backend), before the joint clamp
+            force = d.actuator_force.copy()
+            self.steps.append((d.qfrc_actuator.copy(), force, d.qfrc_gravcomp.copy()))
 
         stepper.step = step
 
@@ -447,10 +471,10 @@ def test_torque_limits_are_honoured_and_saturation_counted(tmp_path: Path) -> No
     assert r.summary["status"] == "completed" and probe.status == "completed"
     assert len(probe.steps) == r.setup.n_steps == 300 and len(probe.rows) == 301
     commanded_over = 0
-    for qfrc, ctrl, grav in probe.steps:
+    for qfrc, force, grav in probe.steps:
         total = grav.copy()
         for arm in scene.arms:
-            total[arm.dof_adr] += ctrl[arm.ctrl_adr]
+            total[arm.dof_adr] += force[arm.actuator_ids]
         commanded_over += bool(np.any(np.abs(total) > limit))
         assert np.all(np.abs(qfrc) <= limit)
         np.testing.assert_allclose(qfrc, np.clip(total, -limit, limit), rtol=0, atol=1e-9)

@@ -162,8 +162,9 @@ def test_period_map_reproduces_the_sampled_stepper(overrides: list[str]) -> None
     """`sampled_period_step` (the map that is linearised) follows `SampledStepper` exactly:
     from the scenario's kicked initial state, primed like the stepper at step 0, both agree
     at every period boundary (bit for bit without a filter; 1e-12 with one, whose update is
-    written differently)."""
-    scenario = load_scenario("sampled_delay", overrides)
+    written differently). The map is built from the python reference's SampledStepper (as
+    `linearize` builds it on either backend), so the run it is checked against is python's."""
+    scenario = load_scenario("sampled_delay", [*overrides, "controller.backend=python"])
     setup = setup_run(scenario)
     model, stepper = setup.scene.model, setup.stepper
     setup.controller.setpoint = setup.controller.references.setpoints[-1]
@@ -258,6 +259,10 @@ def test_eigenvalue_is_the_motion_of_a_small_perturbation(
     the real closed loop: c_N / c_0 = lambda^N. Measured: 8e-8 (Euler), 3e-7 (RK4), 2e-6 (the
     flip mode, amplified 1.8e5-fold); tolerance 2e-5."""
     scenario = load_scenario(name, overrides)
+    if scenario.controller.mode == "sampled":
+        # sampled_period_step steps the python SampledStepper's period map (linearize builds
+        # a sampled scenario's map from the python reference on either backend)
+        scenario = load_scenario(name, [*overrides, "controller.backend=python"])
     lin = linearize(scenario, cross_check=False)
     setup = setup_run(scenario)
     eq = find_equilibrium(setup)

@@ -308,7 +308,11 @@ def test_sensor_wrench_seen_is_what_the_sensor_chain_gave_the_law(runs) -> None:
     true = np.hstack(
         [rec.field("/control", "sensor_force"), rec.field("/control", "sensor_torque")]
     )
-    setup = setup_run(load_scenario("realistic_sensor", ["run.duration=0.05"]))
+    # The python reference's sensor chain, whatever backend made the run (the compiled law
+    # keeps its own chain in plugin state: this also checks the two agree).
+    setup = setup_run(
+        load_scenario("realistic_sensor", ["run.duration=0.05", "controller.backend=python"])
+    )
     period = setup.stepper.period_steps
     assert period == 4 and setup.stepper.sensor is not None
     samples = np.arange(0, rec.n_steps - 1, period)  # states where the law sampled

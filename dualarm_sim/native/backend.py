@@ -1,0 +1,212 @@
+"""Which backend runs a controller, and the compiled one's binding to a model and its data.
+
+The compiled backend runs PP and PF (the shipped classes themselves, not subclasses, whose
+``law`` may differ), continuous or sampled. The law runs inside mj_step as the actuator plugin
+of src/law_plugin.c, with no Python callback; the Python controller object stays the reference
+that the energy monitor evaluates. The setpoint lives in the plugin's state (``plugin_state``,
+so mj_getState/mj_setState carry it); the plugin resets it to the configured initial setpoint
+on every mj_resetData, and `CompiledStepper` rewrites the active one at step boundaries. In
+sampled mode the digital controller (hold, delay queue, sensor chain, noise counter) is plugin
+state too, with the semantics of controllers/execution.py and controllers/sensing.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from dualarm_sim.controllers.base import Controller
+from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.position_force import PositionForce
+from dualarm_sim.controllers.position_position import PositionPosition
+from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.controllers.sensing import SensorParams
+from dualarm_sim.native.loader import load_plugin
+from dualarm_sim.native.mjcf import (
+    EXTERNAL_WRENCH,
+    INSTANCE_NAME,
+    SETPOINT_SIZE,
+    flat_setpoint,
+    law_config,
+    with_law_plugin,
+)
+from dualarm_sim.scene import Scene
+
+BACKENDS = ("auto", "compiled", "python")
+#: controller classes with a compiled law, and the plugin's name for it
+COMPILED_LAWS: dict[type[Controller], str] = {PositionPosition: "pp", PositionForce: "pf"}
+
+_noticed: set[str] = set()
+
+
+class BackendError(ValueError):
+    """``backend = "compiled"`` was asked for and cannot be had; str() is one line."""
+
+
+@dataclass(frozen=True)
+class BackendChoice:
+    """The backend a run uses ("compiled" | "python") and why, one line."""
+
+    backend: str
+    reason: str
+
+
+def compiled_unavailable(controller_cls: type[Controller], mode: str) -> str | None:
+    """Why the compiled backend cannot run this controller (in this mode), or None."""
+    if controller_cls not in COMPILED_LAWS:
+        return (
+            f"controller {controller_cls.__name__} has no compiled law "
+            "(third-party plugins run on the python backend)"
+        )
+    status = load_plugin()
+    return None if status.loaded else status.reason
+
+
+def choose_backend(requested: str, controller_cls: type[Controller], mode: str) -> BackendChoice:
+    """Resolve ``controller.backend``; "auto" falls back to python with a one-line notice on
+    stderr (once per process and reason) when the library itself is unavailable.
+
+    Raises BackendError when "compiled" is requested and unavailable.
+    """
+    if requested == "python":
+        return BackendChoice("python", 'controller.backend = "python"')
+    why_not = compiled_unavailable(controller_cls, mode)
+    if why_not is None:
+        return BackendChoice("compiled", f"compiled law library loaded ({requested})")
+    if requested == "compiled":
+        raise BackendError(f'controller.backend: "compiled" is unavailable: {why_not}')
+    if not load_plugin().loaded and why_not not in _noticed:
+        _noticed.add(why_not)
+        print(f"dualarm: controller.backend auto -> python: {why_not}", file=sys.stderr)
+    return BackendChoice("python", f"auto: {why_not}")
+
+
+def compiled_scene(
+    scene: Scene,
+    controller: Controller,
+    setpoint: Setpoint,
+    *,
+    sampled: tuple[int, int] | None = None,
+    sensor: SensorParams | None = None,
+    external_follower: bool = False,
+) -> Scene:
+    """The scene with the arms' actuators driven by the law plugin configured for
+    ``controller`` (its gains and class), starting from ``setpoint``; ``sampled`` =
+    (period_steps, delay_steps) and ``sensor`` make it a digital controller (mjcf.law_config).
+
+    Raises ValueError (one line, MuJoCo's compiler message) for a configuration the plugin
+    refuses.
+    """
+    m = scene.model
+    names = [m.actuator(int(i)).name for arm in scene.arms for i in arm.actuator_ids]
+    sites = (
+        m.site(scene.leader.tool_site).name,
+        m.site(scene.follower.tool_site).name,
+        m.site(scene.grasp_site).name,
+    )
+    config = law_config(
+        COMPILED_LAWS[type(controller)],
+        controller.gains,
+        ks=scene.params.ks,
+        kr=scene.params.kr,
+        sites=sites,
+        setpoint=setpoint,
+        sampled=sampled,
+        sensor=sensor,
+        external_follower=external_follower,
+    )
+    xml = with_law_plugin(scene.xml, config, names)
+    model = compile_model(xml)
+    for arm in scene.arms:  # same elements in the same order: every handle still holds
+        for i in arm.actuator_ids:
+            if model.actuator(int(i)).name != m.actuator(int(i)).name:
+                raise ValueError("the plugin MJCF reordered the actuators")
+    return dataclasses.replace(scene, model=model, xml=xml)
+
+
+def compile_model(xml: str) -> mujoco.MjModel:
+    """Compile MJCF that may name the law plugin (loads the library first). ValueError with
+    MuJoCo's message on one line if it does not compile."""
+    load_plugin()
+    try:
+        # compiling with a Python control callback installed fails (build.setup_run)
+        with control_callback(None):
+            return mujoco.MjModel.from_xml_string(xml)
+    except ValueError as err:
+        raise ValueError(" ".join(str(err).split())) from None
+
+
+def write_setpoint(model: mujoco.MjModel, data: mujoco.MjData, setpoint: Setpoint) -> None:
+    """Make ``setpoint`` the one the compiled law acts on in ``data`` (its plugin state).
+
+    A no-op for a model without the law plugin (the python backend reads the controller's
+    own ``setpoint``), so tools that move the setpoint can call it on either backend.
+    """
+    instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
+    if instance >= 0:
+        adr = int(model.plugin_stateadr[instance])
+        data.plugin_state[adr : adr + SETPOINT_SIZE] = flat_setpoint(setpoint)
+
+
+class CompiledStepper:
+    """The compiled backend's stepper: the plugin computes the law inside mj_step
+    (continuous: at every forward pass; sampled: it samples, holds and delays by itself).
+
+    At step boundaries it writes the controller's active setpoint (``set_time``'s) into the
+    plugin state when it changed, and at step 0 (a reset may have restored the initial one).
+    ``mode`` is "continuous" or "sampled"; sampled steppers carry ``period_steps`` and
+    ``delay_steps`` like SampledStepper. Step k must follow a reset (k = 0) or step k - 1,
+    as in the runner: the plugin counts the steps since the reset itself, and samples in the
+    first forward pass after a step (so an extra mj_forward of the live data between two steps
+    would take the next step's sample there, at the same state).
+    """
+
+    def __init__(
+        self,
+        controller: Controller,
+        model: mujoco.MjModel,
+        *,
+        sampled: tuple[int, int] | None = None,
+    ) -> None:
+        self.controller = controller
+        self.mode = "continuous" if sampled is None else "sampled"
+        self.period_steps, self.delay_steps = (1, 0) if sampled is None else sampled
+        instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
+        if instance < 0:
+            raise ValueError(f"the model has no plugin instance {INSTANCE_NAME!r}")
+        adr = int(model.plugin_stateadr[instance])
+        self._state = slice(adr, adr + SETPOINT_SIZE)  # the setpoint leads the state
+        end = adr + int(model.plugin_statenum[instance])
+        self._seen = slice(end - 6, end)  # sampled: the last six numbers (law_plugin.c)
+        self._written: Setpoint | None = None
+
+    def seen(self, data: mujoco.MjData) -> np.ndarray:
+        """Sampled mode: the wrench (6,) [N, N m] the law acted on at the latest sample (after
+        the sensor chain), like `SampledStepper.seen`."""
+        if self.mode != "sampled":
+            raise ValueError("only a sampled compiled stepper holds a sampled wrench")
+        return data.plugin_state[self._seen].copy()
+
+    def write_setpoint(self, data: mujoco.MjData, setpoint: Setpoint) -> None:
+        """Make ``setpoint`` the one the plugin acts on in ``data``."""
+        data.plugin_state[self._state] = flat_setpoint(setpoint)
+        self._written = setpoint
+
+    def write_follower_wrench(self, data: mujoco.MjData, W_2: np.ndarray) -> None:
+        """The follower wrench (6,) [N, N m] of a plugin configured with an external one."""
+        start = self._state.start
+        data.plugin_state[start + EXTERNAL_WRENCH.start : start + EXTERNAL_WRENCH.stop] = W_2
+
+    def setpoint_in(self, data: mujoco.MjData) -> np.ndarray:
+        """The setpoint the plugin acts on in ``data``, (30,) (mjcf.flat_setpoint layout)."""
+        return data.plugin_state[self._state].copy()
+
+    def step(self, model: mujoco.MjModel, data: mujoco.MjData, k: int) -> None:
+        """Advance physics step k (0-based)."""
+        if k == 0 or self.controller.setpoint is not self._written:
+            self.write_setpoint(data, self.controller.setpoint)
+        mujoco.mj_step(model, data)
