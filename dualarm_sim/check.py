@@ -47,8 +47,8 @@ VERSION_KEYS = ("dualarm_sim_version", "mujoco_version", "numpy_version")
 # Per-scenario --set overrides applied when making and when checking the golden records, to
 # shorten runs if the whole check outgrows its CI budget (~40 s on 2 cores). Today every
 # shipped scenario runs at full length: all eight take ~48k physics steps, ~10 s. Shorten only
-# with care: cutting sampled_delay from 3 s to 2 s changes its verdict (certified instead of
-# violated: its first violation is at 2.42 s), so a cut run can hide what the shipped one does.
+# with care: a cut run can hide what the shipped one does (before the per-period audit,
+# cutting sampled_delay from 3 s to 2 s turned its "violated" at 2.42 s into "certified").
 CHECK_OVERRIDES: dict[str, tuple[str, ...]] = {
     "pf_force_step": (),  # 4 s, 4000 steps: force step at 1.5 s, settles at ~3.5 s
     "pf_hold": (),  # 4 s, 4000 steps: settles at ~2.1 s
@@ -57,7 +57,7 @@ CHECK_OVERRIDES: dict[str, tuple[str, ...]] = {
     "pp_squeeze": (),  # 4 s, 4000 steps: settles at ~1.2 s
     "pp_step": (),  # 4 s, 4000 steps: step at 1 s, settles at ~1.9 s
     "realistic_sensor": (),  # 3 s, 12000 steps of 0.25 ms: seeded sensor noise, violated
-    "sampled_delay": (),  # 3 s, 12000 steps of 0.25 ms: violated at 2.42 s (see above)
+    "sampled_delay": (),  # 3 s, 12000 steps of 0.25 ms: consistent (output delay = memory)
 }
 
 
@@ -177,6 +177,30 @@ TOLERANCES: dict[str, Tolerance] = {
     "setpoint_jumps.count": Tolerance("exact"),
     "setpoint_jumps.t_s": Tolerance("close", rel=1e-12),
     "setpoint_jumps.dV_J": Tolerance("close", rel=1e-6, abs=1e-9),
+    # What the loop did (stable / unstable / diverged / unknown): part of the outcome, exact.
+    "stability": Tolerance("exact"),
+    # Share of states the audit covered: a count ratio; a change of one state in 1e4 shows.
+    "audited_fraction": Tolerance("close", abs=1e-4),
+    # Largest rise of V net of booked energy [J] and relative to max|V|: round-off (~1e-13 J,
+    # 1e-11) for a certified run, order one for an unstable one; a log compare, floor 1e-9 J
+    # (1e-9 relative), far below GROWTH_REL_TOL, so a drift toward it shows.
+    "V_growth_J": Tolerance("log", factor=2.0, abs=1e-9),
+    "V_growth_rel": Tolerance("log", factor=2.0, abs=1e-9),
+    # Fraction of the last quarter's states with a clamped joint: a count ratio, 1e-3.
+    "late_saturated_fraction": Tolerance("close", abs=1e-3),
+    # Discrete-time (per control period) audit, None in continuous mode: periods audited and
+    # increasing exactly (counts), the first increase a threshold crossing (a few steps), the
+    # largest excess [J] and the closure residual (first-order right-endpoint sums) on a log
+    # scale like the stencil audit's residual.
+    "discrete_periods": Tolerance("exact"),
+    "discrete_periods_increasing": Tolerance("exact"),
+    "discrete_first_increase_s": Tolerance("steps", steps=3),
+    "discrete_max_excess_J": Tolerance("log", factor=2.0, abs=1e-12),
+    "discrete_residual_rel": Tolerance("log", factor=2.0, abs=1e-9),
+    # Preconditions of the certificate, met or not (per name), and the unmet ones' one-line
+    # details: booleans and text fixed by the scenario and the run's outcome, exact.
+    "preconditions": Tolerance("exact"),
+    "preconditions_unmet": Tolerance("exact"),
 }
 
 # Summary keys that are deliberately not compared, and why.
@@ -185,6 +209,8 @@ IGNORED: dict[str, str] = {
     "sim_time_s": "steps * timestep, both compared",
     "wall_time_s": "wall clock: machine-dependent, never compared",
     "monitor_fields": "layout of the recording, not a result",
+    "stability_evidence": "prose naming the evidence; its numbers are compared as metrics "
+    "(V_growth_rel, late_saturated_fraction, converged_at_s)",
     "dualarm_sim_version": "recorded in the golden header; a difference is a warning",
     "mujoco_version": "recorded in the golden header; a difference is a warning",
     "numpy_version": "recorded in the golden header; a difference is a warning",

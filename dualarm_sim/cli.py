@@ -95,7 +95,14 @@ def _summary_table(summary: dict[str, Any]) -> Any:
         summary["verdict"], "yellow"
     )
     table.add_row("verdict", f"[bold {colour}]{summary['verdict']}[/]")
+    if "stability" in summary:
+        stab = summary["stability"]
+        s_colour = {"stable": "green", "unstable": "red", "diverged": "red"}.get(stab, "yellow")
+        table.add_row("stability", f"[bold {s_colour}]{stab}[/]")
+        table.add_row("stability_evidence", str(summary.get("stability_evidence")))
+        table.add_row("preconditions_unmet", str(summary.get("preconditions_unmet") or "none"))
     keys = (
+        "audited_fraction", "discrete_periods_increasing", "V_growth_rel",
         "status", "scenario", "strategy", "mode", "integrator", "timestep", "sim_time_s",
         "wall_time_s", "V0", "V_end", "max_dVdt", "first_violation_s", "audit_residual_rel_rms",
         "audit_tolerance", "V_hessian_min_eig", "converged_at_s", "final_internal_force_N",
@@ -248,6 +255,10 @@ def build_parser() -> argparse.ArgumentParser:
     from dualarm_sim.linearize import add_linearize_parser
 
     add_linearize_parser(sub)  # dualarm linearize: closed-loop Jacobian, modes (linearize/)
+
+    from dualarm_sim.linearize.margin_command import add_margin_parser
+
+    add_margin_parser(sub)  # dualarm margin: stability boundary along one parameter
 
     from dualarm_sim.sweep import add_sweep_parser
 

@@ -24,9 +24,10 @@ import numpy as np
 import dualarm_sim
 from dualarm_sim import paths
 from dualarm_sim.build import RunSetup, setup_run
-from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.execution import SampledStepper, control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor
 from dualarm_sim.monitor.lyapunov import LyapunovForm
+from dualarm_sim.monitor.preconditions import Sampling
 from dualarm_sim.monitor.verdict import Verdict, decide
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.scenario import Scenario, ScenarioError, scenario_to_toml
@@ -220,12 +221,23 @@ def run(
         q_home=scene.q_home,
         integrator=scenario.model.integrator,
         diverged=status == "diverged",
+        sampling=_sampling(setup),
     )
     summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if progress is not None:
         progress(steps, setup.n_steps)
     return RunResult(summary=summary, run_dir=run_dir, monitor=monitor, setup=setup)
+
+
+def _sampling(setup: RunSetup) -> Sampling | None:
+    """The digital controller's timing and memory, for the verdict; None in continuous mode."""
+    stepper = setup.stepper
+    if not isinstance(stepper, SampledStepper):
+        return None
+    sensor = getattr(stepper, "sensor", None)
+    memory = sensor is not None and (sensor.params.filter_hz > 0 or sensor.params.delay_samples > 0)
+    return Sampling(stepper.period_steps, stepper.delay_steps, bool(memory))
 
 
 def _body_poses(data: mujoco.MjData) -> np.ndarray:
@@ -263,6 +275,7 @@ def _summary(
     return {
         "scenario": sc.name,
         "verdict": verdict.verdict,
+        "stability": verdict.stability,
         "status": status,
         "strategy": sc.controller.strategy,
         "mode": sc.controller.mode,
@@ -282,7 +295,7 @@ def _summary(
         },
         "saturated_steps": saturated_steps,
         "setpoint_jumps": jumps,
-        **{key: value for key, value in verdict.as_dict().items() if key != "verdict"},
+        **{k: v for k, v in verdict.as_dict().items() if k not in ("verdict", "stability")},
         "monitor_fields": [name for name, _ in MONITOR_FIELDS],
         **versions(),
     }

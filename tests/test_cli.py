@@ -39,6 +39,10 @@ SUMMARY_FIELDS = {
     "final_sensor_torque_Nm": list,
     "final_position_error_m": dict,
     "saturated_steps": int,
+    "stability": str,
+    "stability_evidence": str,
+    "audited_fraction": float,
+    "preconditions": dict,
     "dualarm_sim_version": str,
     "mujoco_version": str,
 }

@@ -12,9 +12,38 @@ Verdicts, in the order they are decided:
   no stationary point of V was found, so definiteness is unknown. It is decided before
   ``violated``: a positive dV/dt that the power balance cannot explain is not attributed to
   the law (``first_violation_s`` and ``max_dVdt`` still report it).
-* ``violated``: measured dV/dt exceeds its numerical tolerance at some audited step; the first
-  time and the largest excess are reported.
-* ``certified``: none of the above.
+* ``inconclusive`` also when ``audited_fraction`` < COVERAGE_MIN: too little of the run was
+  audited for a certificate of the whole run (a 16 ms output delay at 500 Hz audits 19 of
+  1001 states: the delay queue holds the first command longer than any later hold interval).
+* ``violated``: continuous mode: measured dV/dt exceeds its numerical tolerance at some
+  audited step; sampled mode: V rises over some control period beyond its tolerance (the
+  discrete-time certificate, THEORY section 8; inside a hold interval V may rise, the ZOH
+  injects energy there, so in-interval dV/dt is reported but not judged). Either mode: V net
+  of booked injected energy (setpoint jumps, testing injection) rises by more than
+  GROWTH_REL_TOL of its largest value. The first time and the largest excess are reported.
+* ``consistent``: the audit closes with V non-increasing, but some precondition of THEORY's
+  certificate is unmet (`monitor/preconditions.py`): true along this run, proven for nothing
+  else.
+* ``certified``: none of the above, every precondition met.
+
+Stability (``stability``, with ``stability_evidence``), apart from the verdict: what the loop
+did, not whether V certifies it.
+
+* ``diverged``: the run ended early (as the verdict).
+* ``unstable``: V net of booked energy over the last LATE_FRACTION of the run exceeds its
+  minimum before then by UNSTABLE_GROWTH_REL of max|V| or more (a growth still there at the
+  end, at least a doubling; a transient that decays again, such as Euler's energy error on a
+  stiff spring in the first milliseconds, is not instability); or the run ends in a limit
+  cycle at the torque limits (a joint clamped in >= LIMIT_CYCLE_SATURATED of the last
+  LATE_FRACTION of the states, and V's swing over the last eighth >= LIMIT_CYCLE_DECAY of
+  that over the eighth before); or a linearisation of this run's loop has rho > 1 (`decide`'s
+  ``spectral_radius``, passed by a caller that holds one; the runner does not linearise, to
+  keep a run cheap: `dualarm linearize --simulate` and `dualarm margin` print the linearised
+  verdict beside the simulated runs' stability).
+* ``stable``: none of that, and the tools settled (``converged_at_s``), or V's excess over its
+  minimum at the end is below STABLE_DECAY of its largest excess (decayed, e.g. to a noise
+  floor).
+* ``unknown``: none of the above (a run too short to tell).
 
 Tolerances and why:
 
@@ -25,7 +54,7 @@ Tolerances and why:
   control makes the applied torque jump at each sample; the monitor keeps every stencil inside
   one hold interval, so sampled runs are audited at their integrator's accuracy too (RK4 at
   0.25 ms with a 500 Hz ZOH: ~1e-8). With fewer than four physics steps per control period no
-  stencil fits and nothing is audited: the audit cannot close and the verdict says so.
+  stencil fits: the per-period audit (below) is then the only one, with its own closure.
 * Relative residuals are rms(residual) / rms(scale) and max|residual| / max(scale) over the
   audited steps, with scale = |predicted| + |known| + |dK/dt|: the power flows the audit has to
   explain (dK/dt, the kinetic/potential exchange, keeps the scale honest when nothing
@@ -38,6 +67,29 @@ Tolerances and why:
   curvature (steps of 1e-4 rad), and a stiff F/T sensor (ks ~ 1e6-1e7 N/m) makes the largest
   eigenvalue ~1e6-1e7 while the softest direction (the rotational PD) stays ~1-10 J/rad^2, so a
   larger relative threshold would call a positive definite V indefinite.
+* COVERAGE_MIN = 0.95: a continuous run loses ~8 states per setpoint jump and none else
+  (shipped scenarios: >= 0.999); sampled runs count every state of a period the discrete audit
+  checked (1.0). Below 95 % the audit has not seen the run it would certify.
+* GROWTH_REL_TOL = 1e-6: V is evaluated from the state, not integrated; certified runs rise by
+  <= 2e-11 of their largest V (round-off at rest, every shipped scenario and pp_hold with
+  Euler/sampled at 1 and 0.25 ms), so 1e-6 leaves four decades; the 1 kHz noisy sensor
+  (realistic_sensor) rises by 7e-3, a 16 ms delay by 1.
+* Discrete certificate, per period j: dV_j - (booked setpoint energy) <= AUDIT_REL_TOL *
+  (gross energy flow over the period) + POS_ABS_TOL_W * T + ROUNDOFF * max|V|, the continuous
+  rule integrated over one period. Its closure, sum|dV_j - booked_j| / sum gross_j, uses
+  right-endpoint sums (first order: 1.3e-3 to 5e-3 with RK4, 1.8e-2 with Euler at 1 ms,
+  pp_hold); DISCRETE_CLOSURE_TOL = 0.05 leaves a factor 2.5 over the worst and still catches
+  unmodelled power of 5 % of the flows. It is judged where no stencil fits (fewer than four
+  physics steps per period); otherwise the stencil audit's own tolerance applies.
+* UNSTABLE_GROWTH_REL = 0.5: a late rise of half the run's largest |V| is V at least
+  doubling from its earlier minimum; sensor noise at rest rises by 7e-3 (realistic_sensor),
+  the unstable 16 ms-delayed loop by 0.9.
+* LATE_FRACTION = 0.25, LIMIT_CYCLE_SATURATED = 0.1, LIMIT_CYCLE_DECAY = 0.5 (as
+  `linearize.compare`'s "saturated-oscillation", plus non-decay): the delayed unstable loop
+  saturates in 99 % of its last quarter with a swing ratio of 0.75; stable runs never saturate
+  late; a decaying transient that saturates has a ratio << 0.5.
+* STABLE_DECAY = 1e-2: the loop is stable-by-evidence when V - min V at the end is below 1 %
+  of max V - min V (realistic_sensor decays to its noise floor without settling).
 * Convergence: tool speeds below 1e-3 m/s and 1e-2 rad/s and tool positions within 1e-3 m of
   their final values, from ``converged_at_s`` to the end of the run.
 """
@@ -45,13 +97,24 @@ Tolerances and why:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.monitor.energy_monitor import MonitorSeries
+from dualarm_sim.monitor.evidence import (
+    DiscreteAudit,
+    Growth,
+    LimitCycle,
+    audited_fraction,
+    discrete_audit,
+    energy_growth,
+    limit_cycle,
+)
 from dualarm_sim.monitor.lyapunov import Geometry, LyapunovForm, potential
+from dualarm_sim.monitor.preconditions import Precondition, Sampling, preconditions
 from dualarm_sim.scene import Scene
 
 AUDIT_REL_TOL = {"RK4": 1e-3, "Euler": 0.1, "implicitfast": 0.1}
@@ -63,7 +126,16 @@ NEWTON_ITERATIONS = 30
 NEWTON_MAX_TRAVEL = 1.0  # [rad] a search that goes further has left the start's basin
 CONVERGED_SPEED = (1e-3, 1e-2)  # [m/s], [rad/s]
 CONVERGED_POSITION = 1e-3  # [m]
-VERDICTS = ("certified", "indefinite", "violated", "inconclusive", "diverged")
+COVERAGE_MIN = 0.95
+GROWTH_REL_TOL = 1e-6
+DISCRETE_CLOSURE_TOL = 0.05
+UNSTABLE_GROWTH_REL = 0.5
+LATE_FRACTION = 0.25
+LIMIT_CYCLE_SATURATED = 0.1
+LIMIT_CYCLE_DECAY = 0.5
+STABLE_DECAY = 1e-2
+VERDICTS = ("certified", "consistent", "indefinite", "violated", "inconclusive", "diverged")
+STABILITIES = ("stable", "unstable", "diverged", "unknown")
 
 
 @dataclass(frozen=True)
@@ -86,8 +158,21 @@ class Verdict:
     V_hessian_min_eig: float
     V_hessian_max_eig: float
     V_equilibrium_found: bool
+    stability: str
+    stability_evidence: str
+    audited_fraction: float
+    V_growth_J: float
+    V_growth_rel: float
+    late_saturated_fraction: float
+    discrete_periods: int | None
+    discrete_periods_increasing: int | None
+    discrete_first_increase_s: float | None
+    discrete_max_excess_J: float | None
+    discrete_residual_rel: float | None
+    preconditions: dict[str, bool]
+    preconditions_unmet: str | None
 
-    def as_dict(self) -> dict[str, float | str | None]:
+    def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
 
 
@@ -192,6 +277,73 @@ def convergence_time(series: MonitorSeries) -> float | None:
     return float(series.t[first])
 
 
+def stability(
+    *,
+    diverged: bool,
+    growth: Growth,
+    cycle: LimitCycle,
+    V: np.ndarray,
+    converged_at_s: float | None,
+    spectral_radius: float | None = None,
+) -> tuple[str, str]:
+    """(stability, evidence): what the loop did (module docstring, "Stability").
+
+    ``V``: (n,) [J]. ``spectral_radius``: of a linearisation computed for this run, or None.
+    The evidence is one line naming every observation that decided it.
+    """
+    if diverged:
+        return "diverged", "the run ended early"
+    unstable = []
+    if growth.late_rel >= UNSTABLE_GROWTH_REL:
+        unstable.append(
+            f"energy growth: V net of booked energy over the last {100 * LATE_FRACTION:.0f}% "
+            f"exceeds its earlier minimum by {growth.late_rise_J:.3g} J "
+            f"({growth.late_rel:.2g} of max|V|)"
+        )
+    if cycle.found:
+        unstable.append(
+            f"limit cycle at the torque limits: saturated in {100 * cycle.late_saturated:.0f}% "
+            f"of the last {100 * LATE_FRACTION:.0f}%, V swing ratio {cycle.decay:.2g}"
+        )
+    if spectral_radius is not None and spectral_radius > 1.0:
+        unstable.append(f"linearisation: spectral radius {spectral_radius:.6g} > 1")
+    if unstable:
+        return "unstable", "; ".join(unstable)
+    if converged_at_s is not None:
+        return "stable", f"settled at {converged_at_s:g} s, V never grew"
+    if V.size:
+        excess = V - float(np.min(V))
+        top = float(np.max(excess))
+        if top > 0 and excess[-1] <= STABLE_DECAY * top:
+            return "stable", (
+                f"V decayed to {excess[-1] / top:.2g} of its largest excess over its "
+                "minimum, no growth, no limit cycle (not settled)"
+            )
+    return "unknown", "neither settled nor decayed, and no growth or limit cycle seen"
+
+
+def classify(
+    *,
+    diverged: bool,
+    found: bool,
+    positive_definite: bool,
+    closed: bool,
+    coverage: float,
+    violated: bool,
+    unmet: tuple[Precondition, ...],
+) -> str:
+    """The verdict from its ingredients, in the order of the module docstring."""
+    if diverged:
+        return "diverged"
+    if found and not positive_definite:
+        return "indefinite"
+    if not found or not closed or not coverage >= COVERAGE_MIN:
+        return "inconclusive"
+    if violated:
+        return "violated"
+    return "consistent" if unmet else "certified"
+
+
 def decide(
     series: MonitorSeries,
     *,
@@ -202,8 +354,15 @@ def decide(
     q_home: np.ndarray,
     integrator: str,
     diverged: bool,
+    sampling: Sampling | None = None,
+    spectral_radius: float | None = None,
 ) -> Verdict:
-    """Compute the summary statistics and the verdict of a run's monitor series."""
+    """Compute the summary statistics and the verdict of a run's monitor series.
+
+    ``sampling``: the digital controller's timing (None: continuous mode, the stencil audit
+    and dV/dt <= 0; else the per-period audit, THEORY section 8). ``spectral_radius``: of a
+    linearisation computed for this run, used as stability evidence (None: not computed).
+    """
     f = series.fields
     V, dVdt = f["V"], f["dVdt"]
     h = float(scene.model.opt.timestep)
@@ -247,16 +406,49 @@ def decide(
         eig = np.linalg.eigvalsh(equilibrium.H)
         found = equilibrium.found
     min_eig, max_eig = float(eig.min()), float(eig.max())
-    if diverged:
-        verdict = "diverged"
-    elif found and not min_eig > PD_REL_TOL * max_eig:
-        verdict = "indefinite"
-    elif not found or not rel_rms <= tol_rel:
-        verdict = "inconclusive"
-    elif positive.any():
-        verdict = "violated"
+    pd = bool(min_eig > PD_REL_TOL * max_eig)
+    h_booked = (f["P_setpoint"] + f["P_injected"]) * h
+    growth = energy_growth(V, h_booked, series.t, late=LATE_FRACTION)
+    cycle = limit_cycle(
+        V, series.saturated, late=LATE_FRACTION, min_saturated=LIMIT_CYCLE_SATURATED,
+        min_decay=LIMIT_CYCLE_DECAY,
+    )  # fmt: skip
+    disc: DiscreteAudit | None = None
+    if sampling is not None:
+        disc = discrete_audit(
+            V, f, period_steps=sampling.period_steps, h=h, rel_tol=tol_rel,
+            abs_tol_W=POS_ABS_TOL_W, roundoff=ROUNDOFF,
+        )  # fmt: skip
+    coverage = audited_fraction(audited, None if disc is None else disc.covered)
+    if disc is None or audited.any():
+        closed = bool(rel_rms <= tol_rel)  # the stencil audit, where stencils fit
     else:
-        verdict = "certified"
+        closed = bool(disc.residual_rel <= DISCRETE_CLOSURE_TOL)
+    if disc is None:
+        violated = bool(positive.any())
+    else:
+        violated = disc.increasing > 0
+    violated = violated or growth.rel > GROWTH_REL_TOL
+    saturated_steps = int(np.count_nonzero(series.saturated[1:]))
+    conditions = preconditions(
+        strategy=form.strategy,
+        kf=np.asarray(form.gains.kf),
+        load_mass=scene.params.load_mass,
+        load_mass_estimate=scene.params.load_mass_estimate,
+        V_positive_definite=pd if found else None,
+        saturated_steps=saturated_steps,
+        joint_power_injection=float(form.gains.joint_power_injection),
+        sampling=sampling,
+    )
+    unmet = tuple(c for c in conditions if not c.met)
+    verdict = classify(
+        diverged=diverged, found=found, positive_definite=pd, closed=closed,
+        coverage=coverage, violated=violated, unmet=unmet,
+    )  # fmt: skip
+    stab, evidence = stability(
+        diverged=diverged, growth=growth, cycle=cycle, V=V, converged_at_s=converged_at,
+        spectral_radius=spectral_radius,
+    )  # fmt: skip
     return Verdict(
         verdict=verdict,
         V0=float(V[0]) if V.size else float("nan"),
@@ -274,4 +466,17 @@ def decide(
         V_hessian_min_eig=min_eig,
         V_hessian_max_eig=max_eig,
         V_equilibrium_found=found,
+        stability=stab,
+        stability_evidence=evidence,
+        audited_fraction=coverage,
+        V_growth_J=growth.rise_J,
+        V_growth_rel=growth.rel,
+        late_saturated_fraction=cycle.late_saturated,
+        discrete_periods=None if disc is None else disc.periods,
+        discrete_periods_increasing=None if disc is None else disc.increasing,
+        discrete_first_increase_s=None if disc is None else disc.first_increase_s,
+        discrete_max_excess_J=None if disc is None else disc.max_excess_J,
+        discrete_residual_rel=None if disc is None else disc.residual_rel,
+        preconditions={c.name: c.met for c in conditions},
+        preconditions_unmet="; ".join(f"{c.name}: {c.detail}" for c in unmet) or None,
     )
