@@ -186,8 +186,8 @@ def section_limits() -> str:
     for label, name, overrides in cases:
         s = summary(name, *overrides)
         rows.append(
-            [label, s["status"], s["verdict"], s["first_violation_s"],
-             s["audit_residual_rel_rms"], s["V_hessian_min_eig"]]
+            [label, s["status"], s["verdict"], s["stability"], s["first_violation_s"],
+             s["audit_residual_rel_rms"], s["V_hessian_min_eig"], s["preconditions_unmet"]]
         )  # fmt: skip
     return (
         '## Where "always stable" stops being true\n\n'
@@ -200,9 +200,11 @@ def section_limits() -> str:
                 "case",
                 "status",
                 "verdict",
+                "stability",
                 "first dV/dt > 0 [s]",
                 "residual rel rms",
                 "Hessian min eig",
+                "unmet preconditions",
             ],
             rows,
         )

@@ -237,3 +237,19 @@ def test_new_summary_fields_are_reported_and_documented(tmp_path) -> None:
     readme = (paths.PACKAGE_DIR.parent / "README.md").read_text()
     missing = [k for k in NEW_FIELDS if f"`{k}`" not in readme]
     assert not missing, missing
+
+
+def test_limit_cycle_at_the_torque_limits_is_unstable(tmp_path) -> None:
+    """PF, Euler at 1 ms, ks = 3e6 N/m, kr = ks/200: linearly unstable (boundary 2.92e6,
+    tests/test_linearize.py), held by the wrist torque limits in a bounded oscillation, so the
+    run completes; measured over 0.5 s: saturated in 56 % of the last quarter, V's swing not
+    decaying (ratio 1). It must be called unstable, and never certified."""
+    s = _run(
+        tmp_path, "pp_hold", "model.integrator=Euler", 'controller.strategy="pf"',
+        "model.ks=3e6", "model.kr=15000", "run.duration=0.5",
+    )  # fmt: skip
+    assert s["status"] == "completed"
+    assert s["verdict"] != "certified"
+    assert s["stability"] == "unstable"
+    assert "limit cycle" in s["stability_evidence"]
+    assert s["late_saturated_fraction"] > 0.1

@@ -113,7 +113,7 @@ def cmd_linearize(args: argparse.Namespace) -> int:
         sim = simulate(scenario, args.simulate if args.simulate > 0 else None)
         ok, ok_outcome = agrees(lin, sim), agrees_outcome(lin, sim)
         keys = ("sim_time_s", "diverged_at_s", "divergence_reason", "saturated_steps",
-                "converged_at_s")  # fmt: skip
+                "converged_at_s", "stability", "stability_evidence")  # fmt: skip
         payload["simulated"] = {
             "status": sim.status,
             "verdict": sim.verdict,
@@ -130,7 +130,8 @@ def cmd_linearize(args: argparse.Namespace) -> int:
 
         out.print(
             f"simulated {sim.summary['sim_time_s']:g} s: status {sim.status}, verdict "
-            f"{sim.verdict}, outcome {sim.outcome} (late saturation "
+            f"{sim.verdict}, stability {sim.summary.get('stability')}, outcome {sim.outcome} "
+            "(late saturation "
             f"{100 * sim.late_saturated:.0f}%): status {mark(ok)}, outcome {mark(ok_outcome)} "
             f"with '{lin.verdict}'"
         )

@@ -310,7 +310,7 @@ def stability(
     if unstable:
         return "unstable", "; ".join(unstable)
     if converged_at_s is not None:
-        return "stable", f"settled at {converged_at_s:g} s, V never grew"
+        return "stable", f"settled at {converged_at_s:g} s, no lasting growth, no limit cycle"
     if V.size:
         excess = V - float(np.min(V))
         top = float(np.max(excess))

@@ -32,8 +32,8 @@ worker with several threads, or a threaded LocalCluster) would drive each other'
 `run_point` holds a process-wide lock around each run.
 
 Columns of ``sweep.csv``: ``point_id``, one per grid key (the value, as TOML; strings bare),
-then `RESULT_COLUMNS`. ``verdict`` is the energy monitor's (certified, indefinite, violated,
-inconclusive, diverged), or ``error`` when the point could not run (column ``error`` says
+then `RESULT_COLUMNS`. ``verdict`` is the energy monitor's (certified, consistent, indefinite,
+violated, inconclusive, diverged), or ``error`` when the point could not run (column ``error`` says
 why). ``status`` is the run's (completed, diverged), ``error`` (refused by the build: a
 result, kept) or ``failed`` (an internal error: rerun when the sweep is resumed).
 ``spectral_radius`` and ``linearized_verdict`` are `dualarm_sim.linearize.linearize`'s for

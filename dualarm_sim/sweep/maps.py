@@ -17,8 +17,8 @@ categories (so the rho = 1 contour is drawn only between two range axes).
 
 More than two swept axes (full factorial): each (x, y) cell aggregates the points that share
 its x and y values. ``reduce="worst"`` (default) shows the worst verdict over the other axes
-(order `VERDICT_SEVERITY`: certified < inconclusive < indefinite < violated < diverged <
-error) and the largest rho; ``reduce="first"`` slices the table at the other axes' first
+(order `VERDICT_SEVERITY`: certified < consistent < inconclusive < indefinite < violated <
+diverged < error) and the largest rho; ``reduce="first"`` slices the table at the other axes' first
 grid values. Random samples are drawn as a scatter of every point (the other axes vary
 point to point, which the title says). With one swept axis the map is a strip over x.
 """
@@ -38,9 +38,12 @@ import numpy as np
 from dualarm_sim.sweep.execute import read_table
 from dualarm_sim.sweep.grid import cell_text
 
-VERDICT_SEVERITY = ("certified", "inconclusive", "indefinite", "violated", "diverged", "error")
+VERDICT_SEVERITY = (
+    "certified", "consistent", "inconclusive", "indefinite", "violated", "diverged", "error",
+)  # fmt: skip
 VERDICT_COLOURS = {
     "certified": "#2e7d32",
+    "consistent": "#9ccc65",
     "inconclusive": "#90a4ae",
     "indefinite": "#fbc02d",
     "violated": "#ef6c00",
