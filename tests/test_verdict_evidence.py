@@ -56,6 +56,12 @@ def test_growth_is_net_of_booked_energy_and_separates_transients() -> None:
     g = energy_growth(V, np.zeros(8), t, late=0.25)
     assert g.rise_J == pytest.approx(1.0) and g.at_s == pytest.approx(0.2)
     assert g.late_rise_J == 0.0  # the last quarter (0.4, 0.3) stays below the earlier 0.5
+    # The allowance: a rise within the summed per-step tolerance (+ floor) is no excess.
+    allow = np.full(8, 0.6)  # [J] per step: 0.6 J over the one step of the 1 J rise
+    g = energy_growth(V, np.zeros(8), t, allow_J=allow, floor_rel=0.0)
+    assert g.excess_J == pytest.approx(0.4) and g.excess_at_s == pytest.approx(0.2)
+    g = energy_growth(V, np.zeros(8), t, allow_J=allow, floor_rel=0.3)  # + 0.45 J
+    assert g.excess_J <= 0.0 and g.excess_at_s is None
     rising = np.array([1.0, 0.9, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0])
     g = energy_growth(rising, np.zeros(8), t, late=0.25)
     assert g.late_rise_J == pytest.approx(6.0 - 0.9) and g.late_rel == pytest.approx(5.1 / 6.0)

@@ -42,6 +42,8 @@ class Growth:
     late_rise_J: max V_net over the run's last ``late`` share - min V_net before it [J]
     (>= 0): a rise that is still there at the end, not a transient that decayed.
     late_rel: late_rise_J / scale_J.
+    excess_J: the largest rise beyond its allowance (``energy_growth``), > 0 = V grew beyond
+    tolerance; excess_at_s: where (None when excess_J <= 0).
     """
 
     rise_J: float
@@ -50,29 +52,52 @@ class Growth:
     at_s: float | None
     late_rise_J: float
     late_rel: float
+    excess_J: float = 0.0
+    excess_at_s: float | None = None
 
 
 def energy_growth(
-    V: np.ndarray, booked_J: np.ndarray, t: np.ndarray, *, late: float = 0.25
+    V: np.ndarray,
+    booked_J: np.ndarray,
+    t: np.ndarray,
+    *,
+    late: float = 0.25,
+    allow_J: np.ndarray | None = None,
+    floor_rel: float = 0.0,
 ) -> Growth:
-    """The largest rise of V net of booked energy, and the part of it that lasts (`Growth`).
+    """The largest rise of V net of booked energy, the part of it that lasts, and how far a
+    rise exceeds what integration error allows (`Growth`).
 
     ``V``: (n,) [J]; ``booked_J``: (n,) energy deliberately put in during the step that ends
     at state k [J] (setpoint jumps, testing injection), so V_net = V - cumsum(booked_J);
-    ``t``: (n,) [s]; ``late``: the share of the run that counts as its end.
+    ``t``: (n,) [s]; ``late``: the share of the run that counts as its end. A rise from the
+    running minimum at j to k is allowed the sum of ``allow_J`` (n,) [J] over j..k (the
+    audit's own per-step dV/dt tolerance times h) + ``floor_rel`` * max|V| (round-off).
     """
     if V.size == 0:
         return Growth(0.0, 0.0, 0.0, None, 0.0, 0.0)
     V_net = V - np.cumsum(booked_J)
-    rises = V_net - np.minimum.accumulate(V_net)
+    running_min = np.minimum.accumulate(V_net)
+    rises = V_net - running_min
     k = int(np.argmax(rises))
     rise = float(rises[k])
     scale = float(np.max(np.abs(V)))
-    k_late = min(max(1, int(V.size * (1 - late))), V.size - 1)
-    late_rise = max(float(np.max(V_net[k_late:]) - np.min(V_net[:k_late])), 0.0)
+    late_rise = 0.0
+    if V.size >= 2:
+        k_late = min(max(1, int(V.size * (1 - late))), V.size - 1)
+        late_rise = max(float(np.max(V_net[k_late:]) - np.min(V_net[:k_late])), 0.0)
     rel = rise / scale if scale > 0 else 0.0
     late_rel = late_rise / scale if scale > 0 else 0.0
-    return Growth(rise, scale, rel, float(t[k]) if rise > 0 else None, late_rise, late_rel)
+    idx = np.arange(V.size)
+    at_min = np.maximum.accumulate(np.where(V_net == running_min, idx, 0))
+    G = np.cumsum(allow_J) if allow_J is not None else np.zeros(V.size)
+    excess = rises - (G - G[at_min] + floor_rel * scale)
+    ke = int(np.argmax(excess))
+    worst = float(excess[ke])
+    return Growth(
+        rise, scale, rel, float(t[k]) if rise > 0 else None, late_rise, late_rel,
+        worst, float(t[ke]) if worst > 0 else None,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -19,8 +19,9 @@ Verdicts, in the order they are decided:
   audited step; sampled mode: V rises over some control period beyond its tolerance (the
   discrete-time certificate, THEORY section 8; inside a hold interval V may rise, the ZOH
   injects energy there, so in-interval dV/dt is reported but not judged). Either mode: V net
-  of booked injected energy (setpoint jumps, testing injection) rises by more than
-  GROWTH_REL_TOL of its largest value. The first time and the largest excess are reported.
+  of booked injected energy (setpoint jumps, testing injection) rises from its running
+  minimum by more than the tolerance allows over that stretch (below; sampled: V at the
+  sample instants). The first time and the largest excess are reported.
 * ``consistent``: the audit closes with V non-increasing, but some precondition of THEORY's
   certificate is unmet (`monitor/preconditions.py`): true along this run, proven for nothing
   else.
@@ -70,10 +71,15 @@ Tolerances and why:
 * COVERAGE_MIN = 0.95: a continuous run loses ~8 states per setpoint jump and none else
   (shipped scenarios: >= 0.999); sampled runs count every state of a period the discrete audit
   checked (1.0). Below 95 % the audit has not seen the run it would certify.
-* GROWTH_REL_TOL = 1e-6: V is evaluated from the state, not integrated; certified runs rise by
-  <= 2e-11 of their largest V (round-off at rest, every shipped scenario and pp_hold with
-  Euler/sampled at 1 and 0.25 ms), so 1e-6 leaves four decades; the 1 kHz noisy sensor
-  (realistic_sensor) rises by 7e-3, a 16 ms delay by 1.
+* Growth: V net of booked energy may rise from its running minimum (at j) to k by the sum
+  over j..k of the dV/dt tolerance below times h, + GROWTH_REL_TOL * max|V|: the per-step
+  tolerance integrated over the rise (a first-order integrator's own energy error makes V
+  rise: PF with Euler or implicitfast at 1 ms by 1.5e-4 to 1.4e-3 of max|V|, which the
+  stencil audit accepts step by step), plus a round-off floor; in sampled mode V at the
+  sample instants, each period allowed the per-period tolerance below. GROWTH_REL_TOL
+  = 1e-6: V is evaluated from the state, not integrated; RK4 runs rise by <= 2e-11 of their
+  largest V (round-off at rest, every shipped RK4 scenario), so 1e-6 leaves four decades. The
+  16 ms-delayed loop rises by 592 J against an allowance of ~20 J.
 * Discrete certificate, per period j: dV_j - (booked setpoint energy) <= AUDIT_REL_TOL *
   (gross energy flow over the period) + POS_ABS_TOL_W * T + ROUNDOFF * max|V|, the continuous
   rule integrated over one period. Its closure, sum|dV_j - booked_j| / sum gross_j, uses
@@ -407,17 +413,31 @@ def decide(
         found = equilibrium.found
     min_eig, max_eig = float(eig.min()), float(eig.max())
     pd = bool(min_eig > PD_REL_TOL * max_eig)
-    h_booked = (f["P_setpoint"] + f["P_injected"]) * h
-    growth = energy_growth(V, h_booked, series.t, late=LATE_FRACTION)
+    booked = (f["P_setpoint"] + f["P_injected"]) * h  # [J] per step, energy put in on purpose
     cycle = limit_cycle(
         V, series.saturated, late=LATE_FRACTION, min_saturated=LIMIT_CYCLE_SATURATED,
         min_decay=LIMIT_CYCLE_DECAY,
     )  # fmt: skip
     disc: DiscreteAudit | None = None
-    if sampling is not None:
+    if sampling is None:
+        # Continuous: V may rise by what the per-step dV/dt tolerance allows, integrated.
+        growth = energy_growth(
+            V, booked, series.t, late=LATE_FRACTION, allow_J=tol_pos * h,
+            floor_rel=GROWTH_REL_TOL,
+        )  # fmt: skip
+    else:
         disc = discrete_audit(
             V, f, period_steps=sampling.period_steps, h=h, rel_tol=tol_rel,
             abs_tol_W=POS_ABS_TOL_W, roundoff=ROUNDOFF,
+        )  # fmt: skip
+        # Sampled: V is judged at the sample instants (inside a hold it may rise, THEORY 8),
+        # each period allowed its per-period tolerance.
+        P, m = sampling.period_steps, disc.periods
+        at = np.arange(m + 1) * P
+        per_period = np.concatenate([[0.0], booked[1 : m * P + 1].reshape(m, P).sum(axis=1)])
+        growth = energy_growth(
+            V[at], per_period, series.t[at], late=LATE_FRACTION,
+            allow_J=np.concatenate([[0.0], disc.tol_J]), floor_rel=GROWTH_REL_TOL,
         )  # fmt: skip
     coverage = audited_fraction(audited, None if disc is None else disc.covered)
     if disc is None or audited.any():
@@ -428,7 +448,7 @@ def decide(
         violated = bool(positive.any())
     else:
         violated = disc.increasing > 0
-    violated = violated or growth.rel > GROWTH_REL_TOL
+    violated = violated or growth.excess_J > 0
     saturated_steps = int(np.count_nonzero(series.saturated[1:]))
     conditions = preconditions(
         strategy=form.strategy,
