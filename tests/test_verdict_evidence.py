@@ -117,6 +117,23 @@ def test_classify_order() -> None:
     assert classify(**{**ok, "positive_definite": False}) == "indefinite"
 
 
+def test_scalar_kf_is_isotropic_after_the_mean_round_off() -> None:
+    """A scalar kf reaches the law as (kf, kf, kf, mean, mean, mean); the mean of three equal
+    floats can differ from them by an ulp (kf = 3.1547867224 from a sweep grid): still
+    isotropic. 1 % off is not."""
+    kf = 3.1547867224
+    kf6 = np.concatenate([np.full(3, kf), np.full(3, np.full(3, kf).mean())])
+    common = {
+        "strategy": "pf", "load_mass": 2.0, "load_mass_estimate": None,
+        "V_positive_definite": True, "saturated_steps": 0, "joint_power_injection": 0.0,
+        "sampling": None,
+    }  # fmt: skip
+    met = {c.name: c.met for c in preconditions(kf=kf6, **common)}
+    assert met["kf_isotropic"]
+    met = {c.name: c.met for c in preconditions(kf=kf6 * [1, 1, 1.01, 1, 1, 1], **common)}
+    assert not met["kf_isotropic"]
+
+
 def test_sampling_with_memory_is_an_unmet_precondition() -> None:
     common = {
         "strategy": "pp", "kf": np.ones(6), "load_mass": 2.0, "load_mass_estimate": None,

@@ -243,7 +243,7 @@ def _axis(scenario: Scenario, param: str, lo: float, hi: float) -> _Axis:
 
 
 def _at(source: str, overrides: Sequence[str], param: str, value: float) -> Scenario:
-    return load_scenario(source, [*overrides, f"{param}={value!r}"])
+    return load_scenario(source, [*overrides, f"{param}={float(value)!r}"])
 
 
 def margin(

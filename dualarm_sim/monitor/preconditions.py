@@ -15,8 +15,9 @@ a verdict never rests on one that failed (`monitor/verdict.py`: with any unmet, 
 * ``no_saturation`` (both): no joint torque was clamped; the clamp's power is booked, but the
   paper's law is not what ran while it acted.
 * ``no_power_injection`` (both): the testing option ``joint_power_injection`` is 0.
-* ``kf_isotropic`` (PF): one scalar force gain for all six wrench components; Lambda_2 couples
-  the axes, and the weight 1/(1+kf) of V needs a scalar (THEORY section 4).
+* ``kf_isotropic`` (PF): one scalar force gain for all six wrench components (to
+  KF_ISOTROPIC_RTOL = 1e-12 relative, round-off of the mean the torque gains take); Lambda_2
+  couples the axes, and the weight 1/(1+kf) of V needs a scalar (THEORY section 4).
 * ``memoryless_controller`` (sampled): no output delay and no sensor filter or delay, so the
   sampled loop's state at a sample instant is the arms' state alone and V is a function of
   the whole state of the discrete-time system (THEORY section 8); with memory, the queue and
@@ -28,6 +29,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+KF_ISOTROPIC_RTOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -109,7 +112,9 @@ def preconditions(
     )
     if strategy == "pf":
         kf = np.asarray(kf, dtype=float)
-        iso = bool(np.all(kf == kf[0]))
+        # 1e-12 relative: the torque components get the mean of the three force gains
+        # (build.py), which differs from an exactly scalar kf by an ulp of round-off.
+        iso = bool(np.max(np.abs(kf - kf[0])) <= KF_ISOTROPIC_RTOL * abs(kf[0]))
         out.append(
             Precondition(
                 "kf_isotropic",
