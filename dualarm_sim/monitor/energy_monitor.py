@@ -30,8 +30,10 @@ a kink there) are left out of the audit statistics (``audited`` is False there).
 In sampled mode the applied torque jumps at every sample, so dV/dt has a kink there too: each
 stencil stays inside one hold interval (the steps with the same held torque; state k belongs to
 the interval of step k - 1, whose torque it is audited with). An interval shorter than four
-physics steps leaves its states unaudited: give the physics at least four steps per control
-period (e.g. 0.25 ms steps for a 1 kHz controller).
+physics steps leaves its states out of this audit: give the physics at least four steps per
+control period (e.g. 0.25 ms steps for a 1 kHz controller) to audit inside each hold; the
+verdict's per-period audit of V at the sample instants (THEORY section 8,
+`monitor/evidence.py`) covers every period either way.
 
 Cost: the per-step work (`observe`) is only what needs MuJoCo: kinematics, Jacobians, M qd,
 gravity compensation and energies, copied into block buffers. Everything else (the law at each
