@@ -85,3 +85,20 @@ def test_bad_input_exits_2(capsys, args, field) -> None:
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith("dualarm: error: ") and field in err and err.count("\n") == 1
+
+
+def test_sampled_rate_boundary_with_implicitfast() -> None:
+    """rate_hz lives on 1/(n timestep): at 1 ms, 50 Hz (20 steps per period) is unstable
+    (a 25 Hz mode at the Nyquist frequency, rho 1.047 per period) and 52.6 Hz (19 steps)
+    stable, with implicitfast as with RK4 (README: 50 Hz grows at +1.67 /s)."""
+    r = margin(
+        "pp_hold", "controller.rate_hz",
+        overrides=["controller.mode=sampled", "model.integrator=implicitfast"],
+        value_range=(45.0, 60.0), points=2, confirm=False,
+    )  # fmt: skip
+    assert r.found and r.bracket == pytest.approx((50.0, 1000.0 / 19))
+    assert r.stable_side == "above"
+    assert r.bracket_rho is not None and r.bracket_rho[0] > 1.0 > r.bracket_rho[1]
+    assert r.critical_mode is not None
+    assert r.critical_mode.frequency_hz == pytest.approx(25.0, rel=1e-6)
+    assert r.confirmations == () and r.agrees is None
