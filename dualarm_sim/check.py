@@ -42,13 +42,16 @@ from dualarm_sim.scenario import Scenario, ScenarioError, load_scenario
 
 GOLDEN_FORMAT = 1
 NONE = "none"  # how None (e.g. converged_at_s of a run that never settles) is written in TOML
-VERSION_KEYS = ("dualarm_sim_version", "mujoco_version", "numpy_version")
+# The backend is recorded like a version: the two agree to 1e-9 in every continuous metric
+# (tests/test_native.py), but a threshold crossing at round-off level (e.g. sampled_delay's
+# first in-hold dV/dt > 0) can land on another step, so a difference is named, not hidden.
+VERSION_KEYS = ("dualarm_sim_version", "mujoco_version", "numpy_version", "backend")
 
 # Per-scenario --set overrides applied when making and when checking the golden records, to
 # shorten runs if the whole check outgrows its CI budget (~40 s on 2 cores). Today every
 # shipped scenario runs at full length: all eight take ~48k physics steps, ~10 s. Shorten only
-# with care: cutting sampled_delay from 3 s to 2 s changes its verdict (certified instead of
-# violated: its first violation is at 2.42 s), so a cut run can hide what the shipped one does.
+# with care: a cut run can hide what the shipped one does (before the per-period audit,
+# cutting sampled_delay from 3 s to 2 s turned its "violated" at 2.42 s into "certified").
 CHECK_OVERRIDES: dict[str, tuple[str, ...]] = {
     "pf_force_step": (),  # 4 s, 4000 steps: force step at 1.5 s, settles at ~3.5 s
     "pf_hold": (),  # 4 s, 4000 steps: settles at ~2.1 s
@@ -57,7 +60,7 @@ CHECK_OVERRIDES: dict[str, tuple[str, ...]] = {
     "pp_squeeze": (),  # 4 s, 4000 steps: settles at ~1.2 s
     "pp_step": (),  # 4 s, 4000 steps: step at 1 s, settles at ~1.9 s
     "realistic_sensor": (),  # 3 s, 12000 steps of 0.25 ms: seeded sensor noise, violated
-    "sampled_delay": (),  # 3 s, 12000 steps of 0.25 ms: violated at 2.42 s (see above)
+    "sampled_delay": (),  # 3 s, 12000 steps of 0.25 ms: consistent (output delay = memory)
 }
 
 
@@ -177,6 +180,30 @@ TOLERANCES: dict[str, Tolerance] = {
     "setpoint_jumps.count": Tolerance("exact"),
     "setpoint_jumps.t_s": Tolerance("close", rel=1e-12),
     "setpoint_jumps.dV_J": Tolerance("close", rel=1e-6, abs=1e-9),
+    # What the loop did (stable / unstable / diverged / unknown): part of the outcome, exact.
+    "stability": Tolerance("exact"),
+    # Share of states the audit covered: a count ratio; a change of one state in 1e4 shows.
+    "audited_fraction": Tolerance("close", abs=1e-4),
+    # Largest rise of V net of booked energy [J] and relative to max|V|: round-off (~1e-13 J,
+    # 1e-11) for a certified run, order one for an unstable one; a log compare, floor 1e-9 J
+    # (1e-9 relative), far below GROWTH_REL_TOL, so a drift toward it shows.
+    "V_growth_J": Tolerance("log", factor=2.0, abs=1e-9),
+    "V_growth_rel": Tolerance("log", factor=2.0, abs=1e-9),
+    # Fraction of the last quarter's states with a clamped joint: a count ratio, 1e-3.
+    "late_saturated_fraction": Tolerance("close", abs=1e-3),
+    # Discrete-time (per control period) audit, None in continuous mode: periods audited and
+    # increasing exactly (counts), the first increase a threshold crossing (a few steps), the
+    # largest excess [J] and the closure residual (first-order right-endpoint sums) on a log
+    # scale like the stencil audit's residual.
+    "discrete_periods": Tolerance("exact"),
+    "discrete_periods_increasing": Tolerance("exact"),
+    "discrete_first_increase_s": Tolerance("steps", steps=3),
+    "discrete_max_excess_J": Tolerance("log", factor=2.0, abs=1e-12),
+    "discrete_residual_rel": Tolerance("log", factor=2.0, abs=1e-9),
+    # Preconditions of the certificate, met or not (per name), and the unmet ones' one-line
+    # details: booleans and text fixed by the scenario and the run's outcome, exact.
+    "preconditions": Tolerance("exact"),
+    "preconditions_unmet": Tolerance("exact"),
 }
 
 # Summary keys that are deliberately not compared, and why.
@@ -184,9 +211,12 @@ IGNORED: dict[str, str] = {
     "scenario": "the golden file's name",
     "sim_time_s": "steps * timestep, both compared",
     "wall_time_s": "wall clock: machine-dependent, never compared",
-    "backend": "which implementation ran the law; the backends agree (tests/test_native.py)",
+    "backend": "recorded in the golden header (which implementation ran the law); a difference "
+    "is a warning: the backends agree to 1e-9 (tests/test_native.py)",
     "backend_reason": "why that backend ran (text)",
     "monitor_fields": "layout of the recording, not a result",
+    "stability_evidence": "prose naming the evidence; its numbers are compared as metrics "
+    "(V_growth_rel, late_saturated_fraction, converged_at_s)",
     "dualarm_sim_version": "recorded in the golden header; a difference is a warning",
     "mujoco_version": "recorded in the golden header; a difference is a warning",
     "numpy_version": "recorded in the golden header; a difference is a warning",
@@ -370,9 +400,10 @@ def _version_warnings(name: str, golden: Golden, summary: Mapping[str, Any]) -> 
         was, now = golden.versions.get(key, "unknown"), str(summary.get(key, "unknown"))
         if was != now:
             what = key.removesuffix("_version")
+            cause = "backend" if key == "backend" else "version"
             out.append(
                 f"{name}: golden made with {what} {was}, running {what} {now} "
-                "(differences may come from the version; not a failure by itself)"
+                f"(differences may come from the {cause}; not a failure by itself)"
             )
     return out
 

@@ -22,10 +22,11 @@ import mujoco
 import numpy as np
 
 import dualarm_sim.paths as paths
-from dualarm_sim.build import RunSetup, setup_run
+from dualarm_sim.build import RunSetup, sensor_params, setup_run
 from dualarm_sim.controllers.execution import SampledStepper, control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor, MonitorSeries
 from dualarm_sim.monitor.lyapunov import LyapunovForm
+from dualarm_sim.monitor.preconditions import Sampling
 from dualarm_sim.monitor.verdict import Verdict, decide
 from dualarm_sim.native.backend import CompiledStepper
 from dualarm_sim.rotation import rotation_vector
@@ -246,6 +247,7 @@ def run(
         q_home=scene.q_home,
         integrator=scenario.model.integrator,
         diverged=status == "diverged",
+        sampling=_sampling(setup),
     )
     summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall, seen)
     if run_dir is not None:
@@ -265,6 +267,16 @@ def check_run_dir(run_dir: Path) -> None:
             "--out",
             f"--out {run_dir}: already holds a run ({', '.join(held)}); choose a new directory",
         )
+
+
+def _sampling(setup: RunSetup) -> Sampling | None:
+    """The digital controller's timing and memory, for the verdict; None in continuous mode."""
+    stepper = setup.stepper
+    if not isinstance(stepper, SampledStepper | CompiledStepper) or stepper.mode != "sampled":
+        return None
+    sensor = sensor_params(setup.scenario)  # the chain either backend runs
+    memory = sensor is not None and (sensor.filter_hz > 0 or sensor.delay_samples > 0)
+    return Sampling(stepper.period_steps, stepper.delay_steps, bool(memory))
 
 
 def _body_poses(data: mujoco.MjData) -> np.ndarray:
@@ -303,6 +315,7 @@ def _summary(
     return {
         "scenario": sc.name,
         "verdict": verdict.verdict,
+        "stability": verdict.stability,
         "status": status,
         "strategy": sc.controller.strategy,
         "mode": sc.controller.mode,
@@ -324,7 +337,7 @@ def _summary(
         },
         "saturated_steps": saturated_steps,
         "setpoint_jumps": jumps,
-        **{key: value for key, value in verdict.as_dict().items() if key != "verdict"},
+        **{k: v for k, v in verdict.as_dict().items() if k not in ("verdict", "stability")},
         "monitor_fields": [name for name, _ in MONITOR_FIELDS],
         **versions(),
     }

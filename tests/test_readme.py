@@ -201,4 +201,5 @@ def test_quickstart_states_the_shipped_scenarios_expected_verdicts() -> None:
         for m in re.finditer(rf"^- ({'|'.join(verdict.VERDICTS)}): (.*)$", README, re.M)
     }
     assert stated == expected
-    assert len(expected.get("violated", ())) == 2  # the two meant to fail the certificate
+    # the two meant to fail the certificate (realistic_sensor violated, sampled_delay consistent)
+    assert sum(len(names) for v, names in expected.items() if v != "certified") == 2
