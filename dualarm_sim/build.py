@@ -7,6 +7,7 @@ scenario field, before anything runs.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import mujoco
@@ -19,12 +20,14 @@ from dualarm_sim.controllers.execution import (
     SampledStepper,
     control_callback,
 )
-from dualarm_sim.controllers.references import References, Setpoint
+from dualarm_sim.controllers.references import LoadPath, References, Setpoint
 from dualarm_sim.controllers.sensing import SensorParams, SensorPipeline
 from dualarm_sim.kinematics import site_jacobian, solve_site_pose
 from dualarm_sim.opspace import SIGMA_MIN_SINGULAR
-from dualarm_sim.scenario import Scenario, ScenarioError
+from dualarm_sim.scenario import Scenario, ScenarioError, TargetsConfig
 from dualarm_sim.scene import ArmHandles, Scene, SceneError, SceneParams, build_scene
+
+PATH_SAMPLES = 4  # interior points per path segment checked for reach and singularity
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,8 @@ def scene_params(scenario: Scenario) -> SceneParams:
         gravity=m.gravity,
         load_mass_estimate=scenario.controller.load_mass_estimate,
         torque_limit_scale=m.torque_limit_scale,
+        leader_arm=m.leader_arm,
+        follower_arm=m.follower_arm,
     )
 
 
@@ -152,7 +157,25 @@ def references(scenario: Scenario, scene: Scene, home: HomeFrames) -> References
                 F_d=F_d,
             )
         )
-    return References(times=tuple(times), setpoints=tuple(setpoints))
+    return References(times=tuple(times), setpoints=tuple(setpoints), path=load_path(t, home))
+
+
+def load_path(targets: TargetsConfig, home: HomeFrames) -> LoadPath | None:
+    """The load frame's path from targets.path (THEORY section 7), None without waypoints.
+
+    The load frame's origin is the midpoint of the two tool frames at home (the bar's centre),
+    its orientation the world's; the path starts there at rest at t = 0.
+    """
+    if not targets.path:
+        return None
+    axis = np.asarray(targets.path_axis, dtype=float)
+    return LoadPath(
+        times=np.array([0.0, *(w.t for w in targets.path)]),
+        offsets=np.array([np.zeros(3), *(np.asarray(w.offset) for w in targets.path)]),
+        angles=np.array([0.0, *(w.angle for w in targets.path)]),
+        axis=axis / np.linalg.norm(axis),
+        centre=0.5 * (home.p_1 + home.p_2),
+    )
 
 
 def _sigma_min(model: mujoco.MjModel, data: mujoco.MjData, arm: ArmHandles) -> float:
@@ -161,16 +184,27 @@ def _sigma_min(model: mujoco.MjModel, data: mujoco.MjData, arm: ArmHandles) -> f
 
 
 def _check_targets_reachable(scenario: Scenario, scene: Scene, refs: References) -> None:
+    """Every segment's targets, and the moved targets at every path waypoint (where the path
+    is at rest), are reachable and not singular."""
     model = scene.model
-    for i, (time, sp) in enumerate(zip(refs.times, refs.setpoints, strict=True)):
-        if i == 0 and not scenario.targets.squeeze:
-            continue  # the home pose itself
+    checks = [
+        (time, sp, "targets.squeeze" if time == 0.0 else "targets.steps")
+        for i, (time, sp) in enumerate(zip(refs.times, refs.setpoints, strict=True))
+        if i > 0 or scenario.targets.squeeze  # else the home pose itself
+    ]
+    if refs.path is not None:
+        # The path's waypoints and PATH_SAMPLES points inside each of its segments: a path can
+        # pass near a singularity between two regular waypoints.
+        times = refs.path.times
+        for t0, t1 in itertools.pairwise(times):
+            for time in np.linspace(t0, t1, PATH_SAMPLES + 2)[1:]:
+                checks.append((float(time), refs.setpoint_at(float(time)), "targets.path"))
+    for time, sp, field in checks:
         for arm, p_d, R_d in ((scene.leader, sp.p_1d, sp.R_1d), (scene.follower, sp.p_2d, sp.R_2d)):
             data = scene.make_data()
             ok = solve_site_pose(model, data, arm.tool_site, arm.qpos_adr, arm.dof_adr, p_d, R_d)
             sigma = _sigma_min(model, data, arm) if ok else 0.0
             if not ok or sigma < SIGMA_MIN_SINGULAR:
-                field = "targets.squeeze" if time == 0.0 else "targets.steps"
                 why = "cannot be reached" if not ok else f"is singular (sigma_min {sigma:.3g})"
                 raise ScenarioError(
                     field,

@@ -58,6 +58,9 @@ CHECK_OVERRIDES: dict[str, tuple[str, ...]] = {
     "pp_step": (),  # 4 s, 4000 steps: step at 1 s, settles at ~1.9 s
     "realistic_sensor": (),  # 3 s, 12000 steps of 0.25 ms: seeded sensor noise, violated
     "sampled_delay": (),  # 3 s, 12000 steps of 0.25 ms: violated at 2.42 s (see above)
+    "pp_transport": (),  # 5 s, 5000 steps: path 1-3.5 s, settles at ~4 s
+    "pf_transport": (),  # 6.5 s, 6500 steps: path 1-3.5 s, settles at ~6 s
+    "pp_hetero_squeeze": (),  # 4 s, 4000 steps: settles at ~1.2 s
 }
 
 
@@ -177,6 +180,16 @@ TOLERANCES: dict[str, Tolerance] = {
     "setpoint_jumps.count": Tolerance("exact"),
     "setpoint_jumps.t_s": Tolerance("close", rel=1e-12),
     "setpoint_jumps.dV_J": Tolerance("close", rel=1e-6, abs=1e-9),
+    # Tracking of a load path (present when targets.path is set): the path's end is scheduled;
+    # errors [m, rad] and the internal force's range [N] are smooth functions of the run, like
+    # the equilibria above; the lag is a grid search on the step grid, a few steps.
+    "tracking.path_end_s": Tolerance("close", rel=1e-12),
+    "tracking.path_error_rms_m": Tolerance("close", rel=1e-6, abs=1e-9),
+    "tracking.path_error_peak_m": Tolerance("close", rel=1e-6, abs=1e-9),
+    "tracking.path_angle_error_peak_rad": Tolerance("close", rel=1e-6, abs=1e-9),
+    "tracking.internal_force_min_N": Tolerance("close", rel=1e-6, abs=1e-6),
+    "tracking.internal_force_max_N": Tolerance("close", rel=1e-6, abs=1e-6),
+    "tracking.lag_s": Tolerance("steps", steps=3),
 }
 
 # Summary keys that are deliberately not compared, and why.

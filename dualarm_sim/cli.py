@@ -61,18 +61,20 @@ def cmd_info(args: argparse.Namespace) -> int:
         f"  load: {p.load_mass:g} kg bar, {p.load_length:g} m long, radius {p.load_radius:g} m; "
         f"bases {p.base_distance:g} m apart"
     )
-    for arm in scene.arms:
+    for arm, arm_class in zip(scene.arms, p.arm_classes, strict=True):
         mass = float(m.body_subtreemass[arm.body_ids[0]])
         J = site_jacobian(m, data, arm.tool_site)[:, arm.dof_adr]
         sv = np.linalg.svd(J, compute_uv=False)
         out.print(
-            f"  {arm.name:8s}: moving mass {mass:.3f} kg"
+            f"  {arm.name:8s}: arm class {arm_class.name} ({arm_class.mjcf.name}), "
+            f"moving mass {mass:.3f} kg"
             f"{' (incl. the load)' if arm is scene.leader else ''}, "
             f"q_home = {np.round(data.qpos[arm.qpos_adr], 4).tolist()} rad"
         )
         out.print(
             f"            tool at {np.round(data.site_xpos[arm.tool_site], 4).tolist()} m, "
-            f"sigma_min(J) = {sv[-1]:.4f}, manipulability sqrt(det(J J^T)) = {np.prod(sv):.4g}, "
+            f"sigma_min(J) = {sv[-1]:.4f}, cond(J) = {sv[0] / sv[-1]:.4g}, "
+            f"manipulability sqrt(det(J J^T)) = {np.prod(sv):.4g}, "
             f"torque limits {arm.torque_limit.tolist()} N m"
         )
     return EXIT_OK

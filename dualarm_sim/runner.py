@@ -27,6 +27,7 @@ from dualarm_sim.build import RunSetup, setup_run
 from dualarm_sim.controllers.execution import control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor
 from dualarm_sim.monitor.lyapunov import LyapunovForm
+from dualarm_sim.monitor.tracking import tracking_figures
 from dualarm_sim.monitor.verdict import Verdict, decide
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.scenario import Scenario, ScenarioError, scenario_to_toml
@@ -82,7 +83,7 @@ class RunResult:
 def control_rows(setup: RunSetup, monitor: EnergyMonitor, rows: range) -> np.ndarray:
     """/control rows of the given states, fields in CONTROL_FIELDS order, (n, 85)."""
     sl = slice(rows.start, rows.stop)
-    sp = setup.controller.references.gather(monitor.segment[sl])
+    sp = setup.controller.references.gather_at(monitor.segment[sl], monitor.t[sl])
     p, R = monitor.p[sl], monitor.R[sl]
     errors = []
     for i, (p_d, R_d) in enumerate(((sp.p_1d, sp.R_1d), (sp.p_2d, sp.R_2d))):
@@ -215,7 +216,7 @@ def run(
         series,
         form=form,
         scene=scene,
-        final_setpoint=setup.controller.references.at(steps * h),
+        final_setpoint=setup.controller.references.setpoint_at(steps * h),
         q_final=data.qpos.copy(),
         q_home=scene.q_home,
         integrator=scenario.model.integrator,
@@ -256,6 +257,15 @@ def _summary(
     for name, width in CONTROL_FIELDS:
         offsets[name] = slice(o, o + width)
         o += width
+    extra: dict[str, Any] = {}
+    path = setup.controller.references.path
+    if path is not None:  # moving targets: how the pair followed the load path
+        n = k + 1
+        internal = np.sum(monitor.F_s[:n, :3] * monitor.R[:n, 0, :, 2], axis=1)  # as /control
+        extra["tracking"] = tracking_figures(
+            path, monitor.t[:n], monitor.p[:n, 0], monitor.R[:n, 0], setup.home.p_1,
+            setup.home.R_1, internal,
+        )  # fmt: skip
     jumps = [
         {"t_s": float(monitor.t[j]), "dV_J": float(monitor.fields["P_setpoint"][j] * monitor.h)}
         for j in np.flatnonzero(monitor.fields["P_setpoint"])
@@ -282,6 +292,7 @@ def _summary(
         },
         "saturated_steps": saturated_steps,
         "setpoint_jumps": jumps,
+        **extra,
         **{key: value for key, value in verdict.as_dict().items() if key != "verdict"},
         "monitor_fields": [name for name, _ in MONITOR_FIELDS],
         **versions(),

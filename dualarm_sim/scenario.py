@@ -35,6 +35,7 @@ __all__ = [
     "ForceStep",
     "InitialConfig",
     "ModelConfig",
+    "PathPoint",
     "RecordConfig",
     "RunConfig",
     "Scenario",
@@ -117,6 +118,20 @@ _NAME = _Is(
     "an identifier (letters, digits, _ and -) or empty",
     lambda v: isinstance(v, str) and (v == "" or v.replace("_", "").replace("-", "").isalnum()),
 )
+_ARM = _Is(
+    'a shipped arm name ("ur5e", "ur10e") or a path to an MJCF file ending in .xml',
+    lambda v: isinstance(v, str) and (v.isidentifier() or (v.endswith(".xml") and len(v) > 4)),
+)
+
+
+def _AXIS(v: Any, path: str) -> tuple[float, ...]:
+    """A direction: 3 numbers, not all zero (normalised where used), stored as 3 floats."""
+    ok = isinstance(v, list | tuple) and len(v) == 3 and all(_is_num(x) for x in v)
+    if not (ok and any(x != 0 for x in v)):
+        _fail(path, "a list of 3 numbers, not all zero (a direction) [-]", v)
+    return tuple(float(x) for x in v)
+
+
 _IDENTIFIER = _Is(
     "a non-empty identifier string (a registered controller name)",
     lambda v: isinstance(v, str) and v.isidentifier(),
@@ -261,6 +276,20 @@ class TargetStep(_Record):
 
 
 @dataclass(frozen=True)
+class PathPoint(_Record):
+    """A waypoint of the load frame's path (THEORY section 7): at time `t` [s] > 0 the load
+    frame is at home + `offset` [m] (world frame, Euclidean norm <= 0.5), rotated by `angle`
+    [rad] (|angle| <= pi, default 0) about targets.path_axis. Between waypoints (and from the
+    home pose at t = 0 to the first) a minimum-jerk quintic. A waypoint at or after
+    run.duration is allowed: the run then ends on the way."""
+
+    _path: ClassVar[str] = "PathPoint"
+    t: float = _f(MISSING, _Num("s", 0.0, open_lo=True))
+    offset: tuple[float, float, float] = _f(MISSING, _Vec(3, 0.5, "m", norm=True))
+    angle: float = _f(0.0, _Num("rad", -math.pi, math.pi))
+
+
+@dataclass(frozen=True)
 class ForceStep(_Record):
     """From time `t` [s] (0 <= t < run.duration) the PF desired force is `force` [N] along the
     load axis, positive squeezes."""
@@ -289,7 +318,10 @@ class ModelConfig(_Record):
 
     ks [N/m] > 0 and kr [N m/rad] >= 0: force-sensor translational and rotational stiffness.
     load_mass [kg] > 0, load_length [m] in [0.05, 1], load_radius [m] > 0: the bar held.
-    base_distance [m] in [0.4, 1.6]: distance between the two arm bases along x.
+    base_distance [m] in [0.4, 2.0]: distance between the two arm bases along x; unset = by
+    reach, 0.30 m + both arm classes' home reach (1.0 m for two UR5e, 1.135 m UR10e + UR5e).
+    leader_arm, follower_arm: arm class, a shipped name ("ur5e", "ur10e") or the path of an
+    MJCF file meeting the arm contract (dualarm_sim/arms.py, README "Arm classes").
     integrator: MuJoCo integrator, "Euler" | "implicitfast" | "RK4"; timestep [s] in (0, 0.01].
     armature [kg m^2] >= 0: reflected rotor inertia per joint; joint_damping [N m s/rad] >= 0.
     gravity [m/s^2] >= 0: magnitude along -z (0 turns gravity off).
@@ -303,13 +335,15 @@ class ModelConfig(_Record):
     load_mass: float = _f(2.0, _Num("kg", 0.0, open_lo=True))
     load_length: float = _f(0.30, _Num("m", 0.05, 1.0))
     load_radius: float = _f(0.02, _Num("m", 0.0, open_lo=True))
-    base_distance: float = _f(1.0, _Num("m", 0.4, 1.6))
+    base_distance: float | None = _f(None, _Num("m", 0.4, 2.0, optional=True))
     integrator: str = _f("RK4", _choice("Euler", "implicitfast", "RK4"))
     timestep: float = _f(0.001, _Num("s", 0.0, 0.01, open_lo=True))
     armature: float = _f(0.1, _Num("kg m^2", 0.0))
     joint_damping: float = _f(0.0, _Num("N m s/rad", 0.0))
     gravity: float = _f(9.81, _Num("m/s^2", 0.0))
     torque_limit_scale: float = _f(1.0, _Num("-", 0.0, 1.0, open_lo=True))
+    leader_arm: str = _f("ur5e", _ARM)
+    follower_arm: str = _f("ur5e", _ARM)
 
 
 @dataclass(frozen=True)
@@ -363,11 +397,16 @@ class ControllerConfig(_Record):
 @dataclass(frozen=True)
 class TargetsConfig(_Record):
     """[targets]. squeeze [m] in (-0.1, 0.1): target mismatch along the load axis, positive
-    squeezes; steps: setpoint steps of the object, tuple of `TargetStep`."""
+    squeezes; steps: setpoint steps of the object, tuple of `TargetStep`; path: waypoints of
+    the load frame, tuple of `PathPoint` (both arms' targets and the PF desired force follow
+    it rigidly, minimum-jerk between waypoints, THEORY section 7); path_axis [-]: the fixed
+    world axis of the path's rotation (3 numbers, normalised; default z)."""
 
     _path: ClassVar[str] = "targets"
     squeeze: float = _f(0.0, _Num("m", -0.1, 0.1, open_lo=True, open_hi=True))
     steps: tuple[TargetStep, ...] = _f((), _Steps(TargetStep))
+    path: tuple[PathPoint, ...] = _f((), _Steps(PathPoint))
+    path_axis: tuple[float, float, float] = _f((0.0, 0.0, 1.0), _AXIS)
 
 
 _ZERO6 = (0.0,) * 6
@@ -515,10 +554,13 @@ def _plain(v: Any) -> Any:
 
 
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:
-    """Every table and key of `s`, fully resolved (`load_mass_estimate` only if set)."""
+    """Every table and key of `s`, fully resolved (`load_mass_estimate` and `base_distance`
+    only if set)."""
     out = {key: _plain(getattr(s, key)) for key in _TABLES}
     if out["controller"]["load_mass_estimate"] is None:
         del out["controller"]["load_mass_estimate"]
+    if out["model"]["base_distance"] is None:  # by reach (TOML has no null)
+        del out["model"]["base_distance"]
     return out
 
 

@@ -1,4 +1,7 @@
-"""Build the dual-arm scene: two UR5e-class arms, a rigid load and a spring force sensor.
+"""Build the dual-arm scene: two 6-DOF arms, a rigid load and a spring force sensor.
+
+The two arms are arm classes (arms.py: a shipped UR5e or UR10e, or a user MJCF meeting the arm
+contract), possibly different ones.
 
 THEORY section 1. Arm 1 (leader, prefix ``leader/``) carries the load rigidly on its flange;
 arm 2 (follower, prefix ``follower/``) holds the load's far end through the force sensor, a
@@ -28,30 +31,18 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from dualarm_sim import paths
+from dualarm_sim import arms, paths
+from dualarm_sim.arms import ArmClass
 from dualarm_sim.kinematics import solve_site_pose
 
 ARM_NAMES: tuple[str, str] = ("leader", "follower")
-ARM_JOINTS: tuple[str, ...] = (
-    "shoulder_pan",
-    "shoulder_lift",
-    "elbow",
-    "wrist_1",
-    "wrist_2",
-    "wrist_3",
-)
-ARM_BODIES: tuple[str, ...] = (
-    "shoulder_link",
-    "upper_arm_link",
-    "forearm_link",
-    "wrist_1_link",
-    "wrist_2_link",
-    "wrist_3_link",
-)
-FLANGE_Z: float = 0.0996  # [m] DH d6: flange offset from the wrist-3 joint [UR-DH]
+ARM_JOINTS: tuple[str, ...] = arms.CANONICAL_JOINTS
+ARM_BODIES: tuple[str, ...] = arms.CANONICAL_BODIES
+FLANGE_Z: float = 0.0996  # [m] UR5e DH d6: flange offset from the wrist-3 joint [UR-DH]
 # Joint angles [rad] that put the leader flange at (0.35, 0, 0.40) m pointing +x, elbow up,
 # smallest singular value of J = 0.139 (MUJOCO_NOTES). Initial guess for the home IK.
-Q_HOME_GUESS: np.ndarray = np.array([2.5802, -2.0007, 2.1263, -0.1256, 1.0094, 1.5708])
+Q_HOME_GUESS: np.ndarray = np.array(arms.UR_HOME_GUESS)
+BASE_GAP: float = 0.30  # [m] default base distance = BASE_GAP + both arms' home reach
 HOME_HEIGHT: float = 0.40  # [m] height of the load axis at home
 INTEGRATORS: dict[str, int] = {
     "Euler": mujoco.mjtIntegrator.mjINT_EULER,
@@ -78,7 +69,9 @@ class SceneParams:
 
     ks: sensor translational stiffness [N/m]. kr: sensor rotational stiffness [N m/rad].
     load_mass [kg], load_length [m] (flange to grasp frame), load_radius [m].
-    base_distance: distance between the arm bases along world x [m].
+    base_distance: distance between the arm bases along world x [m]; None = BASE_GAP + the
+    two arm classes' home reach (1.0 m for two UR5e), resolved on construction.
+    leader_arm, follower_arm: arm class names or MJCF paths (arms.py).
     integrator: "Euler", "implicitfast" or "RK4". timestep [s].
     armature: reflected rotor inertia per joint [kg m^2]. joint_damping [N m s/rad].
     gravity: magnitude of gravity along -z [m/s^2].
@@ -92,7 +85,7 @@ class SceneParams:
     load_mass: float = 2.0
     load_length: float = 0.30
     load_radius: float = 0.02
-    base_distance: float = 1.0
+    base_distance: float | None = None
     integrator: str = "RK4"
     timestep: float = 0.001
     armature: float = 0.1
@@ -101,8 +94,20 @@ class SceneParams:
     load_mass_estimate: float | None = None
     torque_limit_scale: float = 1.0
     gravity_compensation: bool = True
+    leader_arm: str = "ur5e"
+    follower_arm: str = "ur5e"
+    arm_classes: tuple[ArmClass, ArmClass] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        try:
+            leader = arms.resolve(self.leader_arm, "model.leader_arm")
+            follower = arms.resolve(self.follower_arm, "model.follower_arm")
+        except arms.ArmError as err:
+            raise SceneError(err.field, str(err).removeprefix(f"{err.field}: ")) from None
+        object.__setattr__(self, "arm_classes", (leader, follower))
+        if self.base_distance is None:
+            distance = BASE_GAP + (leader.home_reach + follower.home_reach)  # 1.0 for UR5e
+            object.__setattr__(self, "base_distance", distance)
         positive = ("ks", "load_mass", "load_length", "load_radius", "base_distance", "timestep")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -117,6 +122,12 @@ class SceneParams:
         if self.integrator not in INTEGRATORS:
             allowed = ", ".join(INTEGRATORS)
             raise SceneError("model.integrator", f"must be one of {allowed}, got {self.integrator}")
+
+    @property
+    def distance(self) -> float:
+        """The resolved base distance [m] (never None after construction)."""
+        assert self.base_distance is not None
+        return self.base_distance
 
     @property
     def spring_radius(self) -> float:
@@ -178,16 +189,18 @@ class Scene:
         return data
 
 
-def _arm_spec(params: SceneParams) -> mujoco.MjSpec:
-    arm = mujoco.MjSpec.from_file(str(paths.MODELS_DIR / "ur5e.xml"))
+def _arm_spec(params: SceneParams, arm_class: ArmClass, field: str) -> mujoco.MjSpec:
+    try:
+        arm = arms.arm_spec(arm_class, field, params.armature)
+    except arms.ArmError as err:
+        raise SceneError(err.field, str(err).removeprefix(f"{err.field}: ")) from None
     for joint in arm.joints:
-        joint.armature = params.armature
         joint.damping = [params.joint_damping, 0.0, 0.0]  # linear term only
         if params.torque_limit_scale != 1.0:  # published limits [UR-SPEC] scaled down
             joint.actfrcrange = params.torque_limit_scale * joint.actfrcrange
     if params.gravity_compensation:
-        for body_name in ARM_BODIES:
-            arm.body(body_name).gravcomp = 1.0
+        for body in arms.moving_bodies(arm):
+            body.gravcomp = 1.0
     return arm
 
 
@@ -206,8 +219,8 @@ def _spring_site_offsets(r: float) -> list[tuple[str, np.ndarray]]:
 
 
 def _add_load(spec: mujoco.MjSpec, params: SceneParams) -> None:
-    flange = spec.body("leader/wrist_3_link")
-    load = flange.add_body(name="load", pos=[0, 0, FLANGE_Z])
+    tool = spec.site("leader/tool")
+    load = tool.parent.add_body(name="load", pos=list(tool.pos), quat=list(tool.quat))
     load.mass = params.load_mass
     load.ipos = [0, 0, params.load_length / 2.0]
     load.inertia = _cylinder_inertia(params.load_mass, params.load_radius, params.load_length)
@@ -235,10 +248,10 @@ def _add_load(spec: mujoco.MjSpec, params: SceneParams) -> None:
 
 
 def _add_sensor(spec: mujoco.MjSpec, params: SceneParams) -> None:
-    flange = spec.body("follower/wrist_3_link")
+    tool = spec.site("follower/tool")
     # Massless, joint-less: welded to the flange, so the force/torque sensor on it reads the
     # wrench the spring tendons apply (MUJOCO_NOTES).
-    sensor = flange.add_body(name="follower/sensor", pos=[0, 0, FLANGE_Z])
+    sensor = tool.parent.add_body(name="follower/sensor", pos=list(tool.pos), quat=list(tool.quat))
     sensor.add_site(name="follower/sensor_site", size=[0.012, 0, 0], rgba=[0.1, 0.3, 0.9, 1])
     sensor.add_site(name="follower/spring_o", size=[0.004, 0, 0], group=4)
     for axis, offset in _spring_site_offsets(params.spring_radius):
@@ -265,15 +278,17 @@ def _compose(params: SceneParams) -> mujoco.MjSpec:
     spec.option.timestep = params.timestep
     spec.option.integrator = INTEGRATORS[params.integrator]
     spec.option.gravity = [0.0, 0.0, -params.gravity]
-    arm = _arm_spec(params)
-    spec.copy_during_attach = True  # attach two deep copies of the one arm
+    leader_class, follower_class = params.arm_classes
+    spec.copy_during_attach = True  # attach deep copies (one arm class may serve both)
     leader_frame = spec.worldbody.add_frame(pos=[0, 0, 0])
     follower_frame = spec.worldbody.add_frame(
-        pos=[params.base_distance, 0, 0],
+        pos=[params.distance, 0, 0],
         quat=[0.0, 0.0, 0.0, 1.0],  # 180 deg about z
     )
-    spec.attach(arm, frame=leader_frame, prefix="leader/")
-    spec.attach(arm, frame=follower_frame, prefix="follower/")
+    spec.attach(_arm_spec(params, leader_class, "model.leader_arm"), frame=leader_frame,
+                prefix="leader/")  # fmt: skip
+    spec.attach(_arm_spec(params, follower_class, "model.follower_arm"), frame=follower_frame,
+                prefix="follower/")  # fmt: skip
     _add_load(spec, params)
     _add_sensor(spec, params)
     return spec
@@ -295,17 +310,24 @@ def _arm_handles(model: mujoco.MjModel, name: str) -> ArmHandles:
 
 
 def _home_pose(model: mujoco.MjModel, params: SceneParams) -> np.ndarray:
-    """Home qpos: leader flange at ((D - L)/2, 0, 0.40) pointing +x, follower tool on the grasp.
+    """Home qpos: leader flange at (x_1, 0, 0.40) pointing +x, follower tool on the grasp.
 
-    Both arms are solved by IK from ``Q_HOME_GUESS``; the leader keeps the guess's orientation.
+    The gap D - L between the two flanges is shared in proportion to the arms' home reach
+    (x_1 = (D - L) r_1 / (r_1 + r_2); (D - L)/2 for a like pair). Both arms are solved by IK from
+    their class's home guess; the leader keeps its guess's orientation.
     """
     leader, follower = _arm_handles(model, "leader"), _arm_handles(model, "follower")
+    leader_class, follower_class = params.arm_classes
     data = mujoco.MjData(model)
-    data.qpos[leader.qpos_adr] = Q_HOME_GUESS
-    data.qpos[follower.qpos_adr] = Q_HOME_GUESS
+    data.qpos[leader.qpos_adr] = leader_class.q_home_guess
+    data.qpos[follower.qpos_adr] = follower_class.q_home_guess
     mujoco.mj_kinematics(model, data)
     R_W1_guess = data.site_xmat[leader.tool_site].reshape(3, 3).copy()
-    x_leader = (params.base_distance - params.load_length) / 2.0
+    r_1, r_2 = leader_class.home_reach, follower_class.home_reach
+    if r_1 == r_2:  # like pair: the symmetric split, bit for bit as before arm classes
+        x_leader = (params.distance - params.load_length) / 2.0
+    else:
+        x_leader = (params.distance - params.load_length) * r_1 / (r_1 + r_2)
     p_W1 = np.array([x_leader, 0.0, HOME_HEIGHT])
     if not solve_site_pose(
         model, data, leader.tool_site, leader.qpos_adr, leader.dof_adr, p_W1, R_W1_guess
@@ -313,7 +335,7 @@ def _home_pose(model: mujoco.MjModel, params: SceneParams) -> np.ndarray:
         raise SceneError(
             "model.base_distance",
             f"the leader cannot reach its home flange position {p_W1.round(3).tolist()} m "
-            f"(base_distance {params.base_distance} m, load_length {params.load_length} m)",
+            f"(base_distance {params.distance} m, load_length {params.load_length} m)",
         )
     grasp = model.site("load/grasp").id
     mujoco.mj_kinematics(model, data)
@@ -325,7 +347,7 @@ def _home_pose(model: mujoco.MjModel, params: SceneParams) -> np.ndarray:
         raise SceneError(
             "model.base_distance",
             f"the follower cannot reach the load's grasp frame at {p_WG.round(3).tolist()} m "
-            f"(base_distance {params.base_distance} m, load_length {params.load_length} m)",
+            f"(base_distance {params.distance} m, load_length {params.load_length} m)",
         )
     return data.qpos.copy()
 
@@ -377,7 +399,7 @@ def _exact_xml(spec: mujoco.MjSpec, params: SceneParams) -> ET.Element:
             grasp_frame.set("pos", _fmt([0.0, 0.0, params.load_length]))
     for frame in worldbody.findall("frame"):
         if frame.find(".//body[@name='follower/shoulder_link']") is not None:
-            frame.set("pos", _fmt([params.base_distance, 0.0, 0.0]))
+            frame.set("pos", _fmt([params.distance, 0.0, 0.0]))
     return root
 
 

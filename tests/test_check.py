@@ -151,10 +151,15 @@ def test_tolerance_kinds() -> None:
 
 def test_tolerance_table_covers_every_summary_key(tmp_path: Path) -> None:
     """Every summary key is compared (a TOLERANCES row per flat metric) or deliberately
-    ignored with a reason, and every row is used; run on a case with a setpoint jump."""
+    ignored with a reason, and every row is used; run on a case with a setpoint jump and a
+    load path (whose `tracking` block only such runs have)."""
     scenario = load_scenario(
         "pp_step",
-        ["run.duration=0.05", "targets.steps=[{t = 0.02, offset = [0.0, 0.0, 0.01]}]"],
+        [
+            "run.duration=0.05",
+            "targets.steps=[{t = 0.02, offset = [0.0, 0.0, 0.01]}]",
+            "targets.path=[{t = 0.04, offset = [0.0, 0.0, 0.01]}]",
+        ],
     )
     summary = run(scenario, out_dir=tmp_path).summary
     flat = check.flatten_summary(summary)

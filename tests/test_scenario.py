@@ -106,7 +106,8 @@ def test_defaults_from_empty_file(tmp_path: Path) -> None:
     assert s.run.duration == 3.0 and s.run.seed == 0 and s.run.description == ""
     m = s.model
     assert (m.ks, m.kr, m.load_mass, m.load_length, m.load_radius) == (1e4, 50.0, 2.0, 0.3, 0.02)
-    assert (m.base_distance, m.integrator, m.timestep) == (1.0, "RK4", 0.001)
+    assert (m.base_distance, m.integrator, m.timestep) == (None, "RK4", 0.001)  # None: by reach
+    assert (m.leader_arm, m.follower_arm) == ("ur5e", "ur5e")
     assert (m.armature, m.joint_damping, m.gravity) == (0.1, 0.0, 9.81)
     c = s.controller
     assert (c.strategy, c.mode, c.rate_hz, c.delay_ms) == ("pp", "continuous", 1000.0, 0.0)
@@ -157,7 +158,8 @@ def test_resolved_toml_has_every_key_and_omits_unset_estimate() -> None:
     assert set(d) == {"run", "model", "controller", "targets", "initial", "testing", "record"}
     assert "load_mass_estimate" not in d["controller"]
     assert len(d["controller"]) == len(ControllerConfig.keys()) - 1
-    assert len(d["model"]) == len(ModelConfig.keys())
+    assert "base_distance" not in d["model"]  # unset: by the arms' reach
+    assert len(d["model"]) == len(ModelConfig.keys()) - 1
 
 
 # ---------------------------------------------------------------------------------- overrides

@@ -115,6 +115,9 @@ class Controller:
         self.gains = gains
         self.references = references
         self.setpoint: Setpoint = references.at(0.0)
+        #: carry ``setpoint`` along the references' load path at ``data.time`` (THEORY
+        #: section 7); False pins it (linearize sets a fixed rest target).
+        self.follow_path = references.path is not None
         self._ctrl_adr = np.concatenate([scene.leader.ctrl_adr, scene.follower.ctrl_adr])
         self._dof_adr = np.concatenate([scene.leader.dof_adr, scene.follower.dof_adr])
 
@@ -140,14 +143,20 @@ class Controller:
     ) -> ControlOutput:
         """Measure, apply the law, map wrenches to joint torques tau = J^T W (+ injection).
 
-        ``setpoint`` defaults to the active one (the monitor passes the one it audits against).
+        ``setpoint`` defaults to the active one, carried along the load path (if any) to
+        ``data.time``, the time of the state being evaluated (each RK4 stage's; the monitor
+        passes the setpoint it audits against).
         ``sensor`` maps the true sensed wrench F_s (6,) to the one the law sees (a stateful
         `SensorPipeline` in sampled mode, controllers/sensing.py); None = the true wrench.
         """
         state = measure(model, data, self.scene)
         if sensor is not None:
             state.F_s = sensor(state.F_s)
-        W = self.law(state, self.setpoint if setpoint is None else setpoint)
+        if setpoint is None:
+            setpoint = self.setpoint
+            if self.follow_path:
+                setpoint = self.references.moving(setpoint, data.time)
+        W = self.law(state, setpoint)
         tau = np.einsum("aij,ai->j", state.J, W)
         if self.gains.joint_power_injection:
             tau += self.gains.joint_power_injection * state.qvel

@@ -33,7 +33,7 @@ NULL_REL_TOL = 1e-8  # singular value of d qacc/d q below this * the largest: a 
 def _ik_guess(setup: RunSetup) -> np.ndarray:
     """Home with the leader at its final target and the follower on the leader's grasp frame."""
     scene, model = setup.scene, setup.scene.model
-    sp = setup.controller.references.setpoints[-1]
+    sp = setup.controller.references.final
     data = scene.make_data()
     solve_site_pose(
         model, data, scene.leader.tool_site, scene.leader.qpos_adr, scene.leader.dof_adr,
@@ -141,7 +141,8 @@ def find_equilibrium(setup: RunSetup, q_start: np.ndarray | None = None) -> Equi
     the control callback only inside.
     """
     model, ctl, scene = setup.scene.model, setup.controller, setup.scene
-    final = ctl.references.setpoints[-1]
+    final = ctl.references.final
+    ctl.follow_path = False  # the rest target is fixed (the path's end)
     data = mujoco.MjData(model)
     act0 = setup.data.act.copy()
     q = _ik_guess(setup) if q_start is None else np.asarray(q_start, dtype=float).copy()

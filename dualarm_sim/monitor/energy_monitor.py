@@ -12,7 +12,9 @@ Power balance at each state x_k (THEORY section 4):
 * known: every other power term the model knows, each weighted like its arm's kinetic energy
   in V (PF: 1/(1+kf) on the follower): joint damping -qd^T B qd, actuator saturation
   qd^T (clamped - commanded), follower damping (PF option), injected power (testing), and in
-  sampled mode the zero-order-hold term qd^T (tau_held - tau_law(x)).
+  sampled mode the zero-order-hold term qd^T (tau_held - tau_law(x)), and the reference power
+  P_ref of moving targets (THEORY section 7: dV/dt at frozen state; V and the law at state k
+  use the targets at t_k, as the in-step law does at each stage's time).
 * residual: what the V formula does not explain (integration error, unmodelled power such as
   a wrong gravity model).
 
@@ -48,12 +50,13 @@ import numpy as np
 
 from dualarm_sim.controllers.base import ArmsState, Controller
 from dualarm_sim.controllers.laws import spring_wrench
-from dualarm_sim.controllers.references import References
+from dualarm_sim.controllers.references import References, Setpoint
 from dualarm_sim.monitor.lyapunov import (
     Geometry,
     LyapunovForm,
     potential,
     predicted_dissipation,
+    reference_power,
     spring_energy,
 )
 from dualarm_sim.scene import Scene
@@ -78,8 +81,11 @@ MONITOR_FIELDS: tuple[tuple[str, int], ...] = (
     ("energy_mujoco_spring", 1),
     ("V_spring", 1),
     ("kinetic_joint_space", 1),
+    ("P_ref", 1),  # power the moving targets put into V (THEORY section 7); 0 at rest
 )
-_POWER_TERMS = ("P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling")
+_POWER_TERMS = (
+    "P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling", "P_ref",
+)  # fmt: skip
 
 # Five-point first-derivative stencils (multiply by 1/(12 h)), indexed by the position of the
 # audited sample in its window of five: one-sided at the ends, central in the middle.
@@ -249,8 +255,9 @@ class EnergyMonitor:
             p=geo.p, R=geo.R, xdot=xdot, J=J, p_G=geo.p_G, R_G=geo.R_G, F_s=F_s, qvel=qvel
         )
         segs = self.segment[lo:hi]
-        sp = self.references.gather(segs)
-        W = self._law(state, segs)
+        t = self.t[lo:hi]
+        sp = self.references.gather_at(segs, t)  # targets at each state's own time
+        W = self._law(state, sp)
         g = self.controller.gains
         tau_law = np.einsum("baij,bai->bj", J, W) + g.joint_power_injection * qvel
         kin = 0.5 * qvel * Mqd  # per-dof; M is block diagonal, so per-arm sums are exact
@@ -263,6 +270,8 @@ class EnergyMonitor:
         f["V"][:] = kin_w + U
         f["kinetic_joint_space"][:] = kin.sum(axis=1)
         f["V_spring"][:] = spring_energy(geo, self.form.ks, self.form.kr)
+        if self.references.path is not None:
+            f["P_ref"][:] = reference_power(self.form, geo, sp, *self.references.rates(sp, t))
         # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
         U_gravity = -np.einsum("b,kbj,j->k", self._mass, self._xipos[:nb], self._gravity)
         f["energy_mujoco_kinetic"][:] = self._energy[:nb, 1]
@@ -299,18 +308,19 @@ class EnergyMonitor:
         self._processed = hi
         self._block_start = hi
 
-    def _law(self, state: ArmsState, segs: np.ndarray) -> np.ndarray:
+    def _law(self, state: ArmsState, sp: Setpoint) -> np.ndarray:
         if self.controller.vectorised:
-            return self.controller.law(state, self.references.gather(segs))
+            return self.controller.law(state, sp)
         rows = []
-        for b, seg in enumerate(segs):
+        names = ("p_1d", "R_1d", "p_2d", "R_2d", "F_d")
+        for b in range(len(state.p)):
             one = ArmsState(*(getattr(state, f)[b] for f in ArmsState.__dataclass_fields__))
-            rows.append(self.controller.law(one, self.references.setpoints[seg]))
+            rows.append(self.controller.law(one, Setpoint(*(getattr(sp, n)[b] for n in names))))
         return np.array(rows)
 
     def _U_against(self, j: int, seg: int) -> float:
         geo = Geometry(p=self.p[j], R=self.R[j], p_G=self.p_G[j], R_G=self.R_G[j])
-        return float(potential(self.form, geo, self.references.setpoints[seg]))
+        return float(potential(self.form, geo, self.references.setpoint_at(self.t[j], seg)))
 
     def _V_window(self, lo: int, seg: int) -> np.ndarray:
         V = self.fields["V"][lo : lo + 5].copy()

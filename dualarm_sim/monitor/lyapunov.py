@@ -22,7 +22,7 @@ import numpy as np
 
 from dualarm_sim.controllers.base import Gains
 from dualarm_sim.controllers.references import Setpoint
-from dualarm_sim.rotation import orientation_potential
+from dualarm_sim.rotation import orientation_potential, orientation_torque
 
 
 @dataclass(frozen=True)
@@ -108,3 +108,33 @@ def predicted_dissipation(form: LyapunovForm, xdot: np.ndarray) -> np.ndarray:
     if form.strategy == "pf":
         return -per_arm[..., 0]
     return -(per_arm[..., 0] + per_arm[..., 1])
+
+
+def reference_power(
+    form: LyapunovForm, geo: Geometry, sp: Setpoint, twists: np.ndarray, F_d_dot: np.ndarray
+) -> np.ndarray:
+    """P_ref = dV/dt at frozen state [W], (...): the power the moving targets put in (THEORY
+    section 7). sp: the moved setpoint; twists (..., 2, 6): its targets' twists; F_d_dot
+    (..., 6): dF_d/dt.
+
+    Per position-controlled arm i, W_i^K . xdot_id with W_i^K = [Kp (p_id - p_i);
+    -kp_rot/2 vee(R_i R_id^T - R_id R_i^T)], the stiffness part of its PD wrench (PP: both
+    arms; PF: the leader). PF also books its V's explicit dependence on F_d through F* and s*:
+    d/dt [1/2 ks |w - s*|^2 - F*^T (p_G - p_G,home)] = -dF*/dt . (w - s* + p_G - p_G,home).
+    """
+    g = form.gains
+    arms = (0,) if form.strategy == "pf" else (0, 1)
+    P = np.zeros(np.shape(geo.p_G)[:-1])
+    for i in arms:
+        p_d, R_d = sp.p_d[..., i, :], sp.R_d[..., i, :, :]
+        force = g.kp * (p_d - geo.p[..., i, :])
+        torque = orientation_torque(geo.R[..., i, :, :], R_d, g.kp_rot)
+        tw = twists[..., i, :]
+        P = P + np.sum(force * tw[..., :3], axis=-1) + np.sum(torque * tw[..., 3:], axis=-1)
+    if form.strategy == "pf":
+        F_star = form.force_star(sp.F_d)[..., :3]
+        F_star_dot = form.force_star(F_d_dot)[..., :3]
+        d = geo.p_G - geo.p[..., 1, :]
+        lever = -d - F_star / form.ks + geo.p_G - form.p_G_home  # w - s* + p_G - p_G,home
+        P = P - np.sum(F_star_dot * lever, axis=-1)
+    return P

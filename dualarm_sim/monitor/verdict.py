@@ -220,7 +220,9 @@ def decide(
         window_scale[shift:] = np.maximum(window_scale[shift:], scale[:-shift])
         window_scale[:-shift] = np.maximum(window_scale[:-shift], scale[shift:])
     tol_pos = tol_rel * window_scale + POS_ABS_TOL_W + ROUNDOFF * vmax / h
-    excess = np.where(audited, dVdt - tol_pos, -np.inf)
+    # Moving targets (THEORY section 7): the claim is passivity, dV/dt <= P_ref; P_ref = 0 at rest.
+    P_ref = f.get("P_ref", np.zeros_like(dVdt))
+    excess = np.where(audited, dVdt - P_ref - tol_pos, -np.inf)
     positive = excess > 0
     first = float(series.t[np.argmax(positive)]) if positive.any() else None
     res = f["residual"][audited]
