@@ -75,6 +75,7 @@ def scene_params(scenario: Scenario) -> SceneParams:
         torque_limit_scale=m.torque_limit_scale,
         leader_arm=m.leader_arm,
         follower_arm=m.follower_arm,
+        joint_frictionloss=m.joint_frictionloss,
     )
 
 

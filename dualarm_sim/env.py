@@ -277,7 +277,7 @@ class DualArmEnv(dm_env.Environment):
         m, d, scene = self.model, self.data, self.setup.scene
         mujoco.mj_fwdPosition(m, d)  # after mj_step the kinematics are the pre-step state's
         st = measure(m, d, scene)
-        sp = self.setup.controller.references.at(self._k * self._h)
+        sp = self.setup.controller.references.setpoint_at(self._k * self._h)  # moved by a path
         leader_error = np.concatenate([st.p[0] - sp.p_1d, rotation_vector(st.R[0] @ sp.R_1d.T)])
         values = (
             st.p[1],

@@ -322,6 +322,9 @@ class ModelConfig(_Record):
     reach, 0.30 m + both arm classes' home reach (1.0 m for two UR5e, 1.135 m UR10e + UR5e).
     leader_arm, follower_arm: arm class, a shipped name ("ur5e", "ur10e") or the path of an
     MJCF file meeting the arm contract (dualarm_sim/arms.py, README "Arm classes").
+    joint_frictionloss [N m] >= 0: dry friction on every arm joint (MuJoCo's frictionloss);
+    unset = each arm class's own (0 for the shipped UR5e and UR10e: UR publishes no joint
+    friction; a user file keeps what it states). Booked in the audit as constraint power.
     integrator: MuJoCo integrator, "Euler" | "implicitfast" | "RK4"; timestep [s] in (0, 0.01].
     armature [kg m^2] >= 0: reflected rotor inertia per joint; joint_damping [N m s/rad] >= 0.
     gravity [m/s^2] >= 0: magnitude along -z (0 turns gravity off).
@@ -344,6 +347,7 @@ class ModelConfig(_Record):
     torque_limit_scale: float = _f(1.0, _Num("-", 0.0, 1.0, open_lo=True))
     leader_arm: str = _f("ur5e", _ARM)
     follower_arm: str = _f("ur5e", _ARM)
+    joint_frictionloss: float | None = _f(None, _Num("N m", 0.0, optional=True))
 
 
 @dataclass(frozen=True)
@@ -559,8 +563,9 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     out = {key: _plain(getattr(s, key)) for key in _TABLES}
     if out["controller"]["load_mass_estimate"] is None:
         del out["controller"]["load_mass_estimate"]
-    if out["model"]["base_distance"] is None:  # by reach (TOML has no null)
-        del out["model"]["base_distance"]
+    for key in ("base_distance", "joint_frictionloss"):  # unset: by the arm classes
+        if out["model"][key] is None:  # (TOML has no null)
+            del out["model"][key]
     return out
 
 

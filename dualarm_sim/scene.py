@@ -72,6 +72,7 @@ class SceneParams:
     base_distance: distance between the arm bases along world x [m]; None = BASE_GAP + the
     two arm classes' home reach (1.0 m for two UR5e), resolved on construction.
     leader_arm, follower_arm: arm class names or MJCF paths (arms.py).
+    joint_frictionloss: dry friction on every arm joint [N m]; None = the arm file's own.
     integrator: "Euler", "implicitfast" or "RK4". timestep [s].
     armature: reflected rotor inertia per joint [kg m^2]. joint_damping [N m s/rad].
     gravity: magnitude of gravity along -z [m/s^2].
@@ -96,6 +97,7 @@ class SceneParams:
     gravity_compensation: bool = True
     leader_arm: str = "ur5e"
     follower_arm: str = "ur5e"
+    joint_frictionloss: float | None = None
     arm_classes: tuple[ArmClass, ArmClass] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -112,6 +114,10 @@ class SceneParams:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise SceneError(f"model.{name}", f"must be > 0, got {getattr(self, name)}")
+        if self.joint_frictionloss is not None and not self.joint_frictionloss >= 0:
+            raise SceneError(
+                "model.joint_frictionloss", f"must be >= 0, got {self.joint_frictionloss}"
+            )
         for name in ("kr", "armature", "joint_damping", "gravity"):
             if not getattr(self, name) >= 0:
                 raise SceneError(f"model.{name}", f"must be >= 0, got {getattr(self, name)}")
@@ -195,6 +201,8 @@ def _arm_spec(params: SceneParams, arm_class: ArmClass, field: str) -> mujoco.Mj
     except arms.ArmError as err:
         raise SceneError(err.field, str(err).removeprefix(f"{err.field}: ")) from None
     for joint in arm.joints:
+        if params.joint_frictionloss is not None:
+            joint.frictionloss = params.joint_frictionloss
         joint.damping = [params.joint_damping, 0.0, 0.0]  # linear term only
         if params.torque_limit_scale != 1.0:  # published limits [UR-SPEC] scaled down
             joint.actfrcrange = params.torque_limit_scale * joint.actfrcrange

@@ -158,8 +158,9 @@ def test_resolved_toml_has_every_key_and_omits_unset_estimate() -> None:
     assert set(d) == {"run", "model", "controller", "targets", "initial", "testing", "record"}
     assert "load_mass_estimate" not in d["controller"]
     assert len(d["controller"]) == len(ControllerConfig.keys()) - 1
-    assert "base_distance" not in d["model"]  # unset: by the arms' reach
-    assert len(d["model"]) == len(ModelConfig.keys()) - 1
+    # unset: by the arms' reach, and each arm class's own friction
+    assert "base_distance" not in d["model"] and "joint_frictionloss" not in d["model"]
+    assert len(d["model"]) == len(ModelConfig.keys()) - 2
 
 
 # ---------------------------------------------------------------------------------- overrides

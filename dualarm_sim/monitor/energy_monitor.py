@@ -14,7 +14,9 @@ Power balance at each state x_k (THEORY section 4):
   qd^T (clamped - commanded), follower damping (PF option), injected power (testing), and in
   sampled mode the zero-order-hold term qd^T (tau_held - tau_law(x)), and the reference power
   P_ref of moving targets (THEORY section 7: dV/dt at frozen state; V and the law at state k
-  use the targets at t_k, as the in-step law does at each stage's time).
+  use the targets at t_k, as the in-step law does at each stage's time), and the constraint
+  power qd^T qfrc_constraint of joint friction loss and joint limits (computed only at states
+  with an active constraint, from the law's torque there, or the held torque in sampled mode).
 * residual: what the V formula does not explain (integration error, unmodelled power such as
   a wrong gravity model).
 
@@ -27,7 +29,9 @@ and hide RK4's accuracy, MUJOCO_NOTES), centred where possible and one-sided at 
 a smooth interval. All five values are evaluated against the setpoint of the step being
 audited, so a setpoint jump does not enter the derivative; it is booked as ``P_setpoint`` =
 (V_after - V_before) / h at the jump step, and stencils that straddle a jump (the dynamics have
-a kink there) are left out of the audit statistics (``audited`` is False there).
+a kink there) are left out of the audit statistics (``audited`` is False there). So are
+stencils across a change in the number of active constraints (a joint limit engaging or
+releasing).
 
 In sampled mode the applied torque jumps at every sample, so dV/dt has a kink there too: each
 stencil stays inside one hold interval (the steps with the same held torque; state k belongs to
@@ -82,9 +86,11 @@ MONITOR_FIELDS: tuple[tuple[str, int], ...] = (
     ("V_spring", 1),
     ("kinetic_joint_space", 1),
     ("P_ref", 1),  # power the moving targets put into V (THEORY section 7); 0 at rest
+    ("P_constraint", 1),  # qd . qfrc_constraint: joint friction loss and joint limits
 )
 _POWER_TERMS = (
     "P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling", "P_ref",
+    "P_constraint",
 )  # fmt: skip
 
 # Five-point first-derivative stencils (multiply by 1/(12 h)), indexed by the position of the
@@ -152,6 +158,9 @@ class EnergyMonitor:
         self.t = np.arange(n) * self.h
         self.fields = {name: np.zeros(n) for name, _ in MONITOR_FIELDS if name != "audited"}
         self.segment = np.zeros(n, dtype=int)
+        # active constraint rows (nefc) per state: a limit engaging or releasing is a kink in
+        # the dynamics, so stencils across a change are left out of the audit, like jumps
+        self.n_constraints = np.zeros(n, dtype=int)
         self.hold = np.zeros(n, dtype=int)  # hold-interval id of each state (sampled mode)
         self.audited = np.zeros(n, dtype=bool)
         self.speed = np.zeros((n, 2, 2))
@@ -176,6 +185,7 @@ class EnergyMonitor:
         self._ctrl = np.zeros((B, nv))
         self._energy = np.zeros((B, 2))
         self._xipos = np.zeros((B, m.nbody, 3))
+        self._qfrc_con = np.zeros((B, nv))
         self._block_start = 0  # first state index in the block buffers
         self._observed = 0  # states observed so far
         self._processed = 0  # states whose per-state quantities are computed
@@ -226,6 +236,11 @@ class EnergyMonitor:
         # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
         self._energy[b] = s.energy  # potential (gravity + tendon springs), kinetic
         self._xipos[b] = s.xipos  # the gravity potential is taken off per block
+        self.segment[k] = self.references.index_at(k * self.h)
+        self._qfrc_con[b] = 0.0
+        self.n_constraints[k] = s.nefc
+        if s.nefc:  # friction loss or a joint at its limit: the constraint force needs the law
+            self._constraint_force(data, k, b)
         if self.sampled:
             # data.ctrl is the torque held during step k - 1; state 0 gets step 0's (below).
             ctrl = self._ctrl[b]
@@ -235,10 +250,24 @@ class EnergyMonitor:
             elif k > 1:
                 self.hold[k] = self.hold[k - 1] + int(np.any(ctrl != self._previous_ctrl))
             self._previous_ctrl = ctrl.copy()
-        self.segment[k] = self.references.index_at(k * self.h)
         self._observed = k + 1
         if b + 1 == self._block:
             self._process()
+
+    def _constraint_force(self, data: mujoco.MjData, k: int, b: int) -> None:
+        """qfrc_constraint at state k (scratch holds its kinematics): the actuation the state
+        gets (the law at state k and its time; the held torque in sampled mode), then MuJoCo's
+        acceleration and constraint stages. Never touches ``data``'s state."""
+        m, s = self.model, self.scratch
+        if self.sampled:
+            s.ctrl[:] = data.ctrl
+        else:
+            sp = self.references.setpoint_at(k * self.h, int(self.segment[k]))
+            self.controller.write(s, self.controller.evaluate(m, s, sp).tau)
+        mujoco.mj_fwdActuation(m, s)
+        mujoco.mj_fwdAcceleration(m, s)
+        mujoco.mj_fwdConstraint(m, s)
+        self._qfrc_con[b] = s.qfrc_constraint
 
     # -- per block: everything else, vectorised ---------------------------------------------
     def _process(self) -> None:
@@ -280,6 +309,7 @@ class EnergyMonitor:
         f["dVdt_predicted"][:] = predicted_dissipation(self.form, xdot)
         f["P_joint_damping"][:] = -np.sum(wq * self._damping * qvel, axis=1)
         f["P_injected"][:] = g.joint_power_injection * np.sum(wq * qvel, axis=1)
+        f["P_constraint"][:] = np.sum(wq * self._qfrc_con[:nb], axis=1)
         if self.form.strategy == "pf" and (g.follower_kv or g.follower_kv_rot):
             v2 = xdot[:, 1]
             f["P_follower_damping"][:] = -self.form.kinetic_weights[1] * (
@@ -351,6 +381,8 @@ class EnergyMonitor:
             stencil = _STENCILS[k - lo] / (12.0 * h)
             seg = self.segment[k]
             smooth = inside & np.all(self.segment[window] == seg[:, None], axis=1)
+            nc = self.n_constraints
+            smooth &= np.all(nc[window] == nc[k][:, None], axis=1)
             V = f["V"][window]
             for i in np.flatnonzero(np.any(self.segment[window] != seg[:, None], axis=1)):
                 V[i] = self._V_window(int(lo[i]), int(seg[i]))
