@@ -11,7 +11,9 @@ The contract a user MJCF must meet (each rule refused with its own one-line mess
    the previous joint's body, one joint per body);
 3. a site named ``tool`` at the flange, on the sixth joint's body or a body fixed to it;
 4. a torque limit on every joint: the joint's ``actuatorfrcrange``, or a ``forcerange`` on an
-   actuator that drives it (then used as the joint's actuatorfrcrange).
+   actuator that drives it (then used as the joint's actuatorfrcrange);
+5. no file assets (meshes, textures, height fields, skins): the run's model.xml is one
+   self-contained MJCF text, so geoms must be primitives.
 
 The scene builder then renames the six joints and their bodies to the canonical UR names
 (`CANONICAL_JOINTS`, `CANONICAL_BODIES`), replaces every actuator by a unit-gear torque motor
@@ -138,6 +140,10 @@ def _torque_limits(spec: mujoco.MjSpec, joints: list[mujoco.MjsJoint]) -> np.nda
 def check_contract(spec: mujoco.MjSpec, field: str, where: str) -> list[mujoco.MjsJoint]:
     """Check a user arm against the contract (module doc); return its joints base to tip."""
     joints = _chain(spec, field, where)
+    for kind in ("meshes", "textures", "hfields", "skins"):
+        if len(getattr(spec, kind)):
+            msg = f"{where}: has {kind}; a user arm's geoms must be primitives (the run's "
+            raise ArmError(field, msg + "model.xml is self-contained MJCF; contract rule 5)")
     tool = spec.site("tool")
     if tool is None:
         raise ArmError(field, f"{where}: has no site named 'tool' at the flange (contract "
@@ -205,6 +211,8 @@ def arm_spec(arm: ArmClass, field: str, armature: float) -> mujoco.MjSpec:
     limits = _torque_limits(spec, joints)
     for act in list(spec.actuators):
         spec.delete(act)
+    for key in list(spec.keys):  # its home keyframe was read as the IK guess (`resolve`)
+        spec.delete(key)
     for i, joint in enumerate(joints):
         joint.parent.name = CANONICAL_BODIES[i]
         joint.name = CANONICAL_JOINTS[i]

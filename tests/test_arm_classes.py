@@ -151,11 +151,13 @@ def test_heterogeneous_pp_squeeze_is_analytic_and_certified(tmp_path: Path) -> N
 
 # -- user MJCF and the contract -------------------------------------------------------------
 def test_user_mjcf_equal_to_a_shipped_arm_gives_the_same_run(tmp_path: Path) -> None:
-    """ur5e.xml written out as a user file (normalised by the scene builder: actuators
-    replaced, joints renamed) gives bit for bit the same run as the shipped name: the same V
-    at every step of 0.2 s of pp_step's disturbance and the same final state."""
+    """ur5e.xml written out as a user file, with a `home` keyframe at the UR home guess
+    (normalised by the scene builder: actuators replaced, joints renamed, the keyframe read as
+    the IK guess and dropped) gives bit for bit the same run as the shipped name: the same V
+    at every step of 0.2 s with a joint-velocity kick and the same states."""
     user = tmp_path / "my_arm.xml"
-    user.write_text(UR5E_XML.read_text())
+    key = '<keyframe><key name="home" qpos="2.5802 -2.0007 2.1263 -0.1256 1.0094 1.5708"/>'
+    user.write_text(UR5E_XML.read_text().replace("</mujoco>", key + "</keyframe></mujoco>"))
     results = []
     kick = "initial.leader_qvel=[0.1,0,0,0,0,0]"
     for i, arm in enumerate(("ur5e", str(user))):
@@ -164,6 +166,7 @@ def test_user_mjcf_equal_to_a_shipped_arm_gives_the_same_run(tmp_path: Path) -> 
     a, b = (r.monitor.series().fields["V"] for r in results)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(results[0].monitor.qpos, results[1].monitor.qpos)
+    assert results[1].setup.scene.model.nkey == 1  # only the scene's own home keyframe
 
 
 def _variant(tmp_path: Path, name: str, old: str, new: str) -> Path:
@@ -183,6 +186,13 @@ VIOLATIONS = {
     "seven_joints": (SEVEN_JOINTS, "has 7 joints; the arm must have exactly six hinge joints"),
     "no_tool": (('<site name="tool"', '<site name="flange"'), "has no site named 'tool'"),
     "free_joint": (('childclass="ur5e">', 'childclass="ur5e"><freejoint/>'), "has a free joint"),
+    "mesh_asset": (
+        (
+            '<mujoco model="ur5e">',
+            '<mujoco model="ur5e"><asset><mesh name="m" vertex="0 0 0 1 0 0 0 1 0 0 0 1"/></asset>',
+        ),
+        "has meshes; a user arm's geoms must be primitives",
+    ),
     "no_torque_limit": (
         ('<joint actuatorfrcrange="-28 28"/>', "<joint/>"),
         "no torque limit on joint(s) wrist_1, wrist_2, wrist_3",

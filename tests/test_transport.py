@@ -117,6 +117,15 @@ def test_path_profile_and_target_twists() -> None:
         np.testing.assert_allclose(p_L, path.centre + off, atol=1e-15)
         np.testing.assert_allclose(np.arctan2(R_L[1, 0], R_L[0, 0]), angle, atol=1e-15)
         assert np.all(v_L == 0) and np.all(w_L == 0)
+    # The in-step law's one-state route equals the monitor's batched one (to round-off,
+    # 1e-14 of the values: they must see the same targets or P_ref would not close the audit).
+    times = np.linspace(0.0, 4.0, 41)
+    batched = refs.gather_at(np.zeros(times.size, dtype=int), times)
+    for i, t in enumerate(times):
+        one = refs.setpoint_at(float(t))
+        for name in ("p_1d", "R_1d", "p_2d", "R_2d", "F_d"):
+            a, b = getattr(one, name), getattr(batched, name)[i]
+            assert np.max(np.abs(a - b)) <= 1e-14 * max(np.max(np.abs(b)), 1.0), (name, t)
     h = 1e-6
     for t in (1.3, 2.2, 3.0):
         sp = refs.setpoint_at(t)

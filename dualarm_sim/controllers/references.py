@@ -15,6 +15,8 @@ t + h/2, t + h under RK4), and the monitor at each audited state's time (`Refere
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,14 +73,38 @@ class LoadPath:
     axis: np.ndarray
     centre: np.ndarray
 
+    def __post_init__(self) -> None:
+        K = _skew(np.asarray(self.axis, dtype=float))
+        object.__setattr__(self, "_K", K)
+        object.__setattr__(self, "_K2", K @ K)
+        object.__setattr__(self, "_time_list", [float(x) for x in self.times])
+
     @property
     def end(self) -> float:
         """Time [s] of the last waypoint: the targets are at rest from then on."""
         return float(self.times[-1])
 
+    def _state_scalar(self, t: float) -> tuple[np.ndarray, ...]:
+        """`state` for one time: the same formulas without array overhead (it runs at every
+        integrator stage inside the physics step)."""
+        times = self._time_list  # type: ignore[attr-defined]
+        j = min(max(bisect.bisect_right(times, t) - 1, 0), len(times) - 2)
+        T = times[j + 1] - times[j]
+        tau = min(max((t - times[j]) / T, 0.0), 1.0)
+        s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+        sdot = 30.0 * tau**2 * (1.0 - tau) ** 2 / T
+        d_off = self.offsets[j + 1] - self.offsets[j]
+        d_ang = float(self.angles[j + 1] - self.angles[j])
+        theta = float(self.angles[j]) + d_ang * s
+        R_L = np.eye(3) + math.sin(theta) * self._K + (1.0 - math.cos(theta)) * self._K2  # type: ignore[attr-defined]
+        p_L = self.centre + self.offsets[j] + d_off * s
+        return p_L, R_L, d_off * sdot, self.axis * (d_ang * sdot)
+
     def state(self, t: np.ndarray | float) -> tuple[np.ndarray, ...]:
         """Load frame at time(s) t [s], shape (...): position p_L [m] (..., 3), rotation R_L
         (..., 3, 3), linear velocity v_L [m/s] (..., 3), angular velocity w_L [rad/s] (..., 3)."""
+        if np.ndim(t) == 0:
+            return self._state_scalar(float(t))
         t = np.asarray(t, dtype=float)
         j = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
         T = self.times[j + 1] - self.times[j]
@@ -118,6 +144,13 @@ class References:
             return sp
         p_L, R_L, _, _ = self.path.state(t)
         c = self.path.centre
+        if np.ndim(sp.p_1d) == 1:  # one state (the in-step law): plain matrix products
+            F = sp.F_d
+            return Setpoint(
+                p_1d=p_L + R_L @ (sp.p_1d - c), R_1d=R_L @ sp.R_1d,
+                p_2d=p_L + R_L @ (sp.p_2d - c), R_2d=R_L @ sp.R_2d,
+                F_d=np.concatenate([R_L @ F[:3], R_L @ F[3:]]),
+            )  # fmt: skip
 
         def place(p: np.ndarray) -> np.ndarray:
             return p_L + np.einsum("...ij,...j->...i", R_L, p - c)

@@ -30,8 +30,9 @@ def tracking_figures(
 ) -> dict[str, float | None]:
     """The summary's ``tracking`` figures.
 
-    t [s] (n,) on the step grid; p_1 [m] (n, 3), R_1 (n, 3, 3): leader tool poses; home frame
-    p_1_home (3,), R_1_home (3, 3); internal_force [N] (n,) (F_s along the load axis).
+    t [s] (n,): the step grid from 0, t_k = k h; p_1 [m] (n, 3), R_1 (n, 3, 3): leader tool
+    poses; home frame p_1_home (3,), R_1_home (3, 3); internal_force [N] (n,) (F_s along the
+    load axis).
     Returns path_end_s; path_error_rms_m and path_error_peak_m (load-frame position error
     during motion); path_angle_error_peak_rad; internal_force_min_N / _max_N during motion;
     lag_s: the delay tau in [0, MAX_LAG] on the step grid that minimises the rms of
@@ -53,9 +54,12 @@ def tracking_figures(
     h = float(t[1] - t[0]) if len(t) > 1 else 0.0
     best, lag = np.inf, 0.0
     shifts = range(0, round(MAX_LAG / h) + 1) if h > 0 else range(1)
+    # t is the step grid from 0, where the path starts at rest: the path delayed by k steps
+    # at state i is the path at state max(i - k, 0).
+    index = np.flatnonzero(moving)
     for k in shifts:
-        p_late, _, _, _ = path.state(t - k * h)
-        rms = float(np.sqrt(np.mean(np.sum((p_L - p_late)[moving] ** 2, axis=1))))
+        p_late = p_ref[np.maximum(index - k, 0)]
+        rms = float(np.sqrt(np.mean(np.sum((p_L[index] - p_late) ** 2, axis=1))))
         if rms < best:
             best, lag = rms, k * h
     F = internal_force[moving]
