@@ -19,7 +19,8 @@ The scene builder then renames the six joints and their bodies to the canonical 
 (`CANONICAL_JOINTS`, `CANONICAL_BODIES`), replaces every actuator by a unit-gear torque motor
 per joint, routes gravity compensation through the actuators (``actuatorgravcomp``) and sets
 the armature to ``model.armature`` where the file gives none. Its home guess is the file's
-``home`` keyframe if it has one, else the UR5e's.
+``home`` keyframe if it has one, else the UR5e's; the file's keyframes are then dropped (the
+scene has one ``home`` keyframe of its own).
 """
 
 from __future__ import annotations

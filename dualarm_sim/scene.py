@@ -382,6 +382,14 @@ def _exact_xml(spec: mujoco.MjSpec, params: SceneParams) -> ET.Element:
         for joint in root.iter("joint"):
             if joint.get("name"):
                 joint.set("actuatorfrcrange", _fmt(spec.joint(joint.get("name")).actfrcrange))
+    for joint in root.iter("joint"):  # scenario values (armature, damping, friction) in full
+        name = joint.get("name")
+        if name:
+            js = spec.joint(name)
+            joint.set("armature", _fmt(js.armature))
+            joint.set("frictionloss", _fmt(js.frictionloss))
+            if not np.any(js.damping[1:]):  # the linear term only (scene.py sets no other)
+                joint.set("damping", _fmt(js.damping[0]))
     for tendon in root.iter("spatial"):
         tendon.set("stiffness", _fmt(spec.tendon(tendon.get("name")).stiffness))
     for site in root.iter("site"):

@@ -143,7 +143,7 @@ MODEL_ARRAYS = (
     "qpos0", "key_qpos", "body_pos", "body_quat", "body_ipos", "body_iquat", "body_mass",
     "body_inertia", "body_gravcomp", "site_pos", "site_quat", "tendon_stiffness",
     "tendon_lengthspring", "geom_size", "geom_pos", "dof_armature", "dof_damping",
-    "jnt_actfrcrange", "actuator_gear",
+    "jnt_actfrcrange", "actuator_gear", "dof_frictionloss",
 )  # fmt: skip
 
 
@@ -155,8 +155,12 @@ MODEL_ARRAYS = (
             ks=1.234567891e6, kr=2345.678912, load_length=0.2345678912, load_mass=1.987654321,
             base_distance=1.123456789, timestep=0.00025, load_mass_estimate=1.2345678,
         ),
+        SceneParams(
+            leader_arm="ur10e", joint_frictionloss=0.123456789, joint_damping=0.123456789,
+            armature=0.123456789,
+        ),
     ],
-    ids=["default", "many-digit parameters"],
+    ids=["default", "many-digit parameters", "ur10e leader, friction"],
 )  # fmt: skip
 def test_scene_xml_compiles_to_the_same_model_bit_for_bit(params) -> None:
     """Scene.xml (the runner's model.xml) compiles again to exactly the model that runs.
@@ -173,6 +177,14 @@ def test_scene_xml_compiles_to_the_same_model_bit_for_bit(params) -> None:
         assert getattr(again, size) == getattr(model, size), size
     for name in MODEL_ARRAYS:
         np.testing.assert_array_equal(getattr(again, name), getattr(model, name), err_msg=name)
+    # and the scenario's joint values arrive unrounded (the MJCF writer keeps 6 digits)
+    for attr, name in (
+        ("dof_armature", "armature"), ("dof_damping", "joint_damping"),
+        ("dof_frictionloss", "joint_frictionloss"),
+    ):  # fmt: skip
+        value = getattr(params, name)
+        if value is not None:
+            np.testing.assert_array_equal(getattr(model, attr), value, err_msg=attr)
     assert (again.opt.timestep, *again.opt.gravity) == (model.opt.timestep, *model.opt.gravity)
 
 

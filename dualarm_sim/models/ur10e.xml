@@ -32,6 +32,10 @@
   Radii follow the UR10e's joint housings (size 4: ~0.075 m, size 3: ~0.06 m, size 2: ~0.05 m);
   lengths are the DH link lengths (shoulder: ~d1). Values are written to 6 significant digits.
 
+  Joint friction. UR publishes no joint friction figures; the stated value is 0 (the paper's
+  ideal, MuJoCo's default frictionloss). model.joint_frictionloss sets dry friction on every
+  joint of both arms; the monitor books it as constraint power.
+
   Geoms are visual only (contype=conaffinity=0).
 -->
 <mujoco model="ur10e">

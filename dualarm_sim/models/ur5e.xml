@@ -31,6 +31,10 @@
   Radii follow the UR5e's joint housings (size 3: ~0.06 m, size 1: ~0.045 m); lengths are the
   DH link lengths. The compiled numbers are printed by `dualarm info`.
 
+  Joint friction. UR publishes no joint friction figures; the stated value is 0 (the paper's
+  ideal, MuJoCo's default frictionloss). model.joint_frictionloss sets dry friction on every
+  joint of both arms; the monitor books it as constraint power.
+
   Geoms are visual only (contype=conaffinity=0): the testbed models no contact, so every power
   term in the energy audit is a known one.
 -->
