@@ -423,7 +423,7 @@ class EnergyMonitor:
         return self._observed
 
     def monitor_rows(self, rows: range) -> np.ndarray:
-        """/monitor rows of the given states, fields in MONITOR_FIELDS order, (n, 18)."""
+        """/monitor rows of the given states, fields in MONITOR_FIELDS order, (n, 21)."""
         sl = slice(rows.start, rows.stop)
         columns = [
             self.audited[sl].astype(float) if name == "audited" else self.fields[name][sl]
