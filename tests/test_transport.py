@@ -50,6 +50,12 @@ def pf_carry(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
     return _carry(tmp_path_factory.mktemp("pf"), "pf_transport", 0.6)
 
 
+@pytest.fixture(scope="module")
+def hetero_carry(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    """PF with a UR10e follower under a UR5e leader: the laws and the monitor do not care."""
+    return _carry(tmp_path_factory.mktemp("het"), "pf_transport", 0.6, "model.follower_arm=ur10e")
+
+
 def _relative_rms(result: RunResult, residual: np.ndarray) -> float:
     """The verdict's audit figure: rms(residual) / rms(power flows) over the audited steps."""
     f = result.monitor.series().fields
@@ -58,12 +64,13 @@ def _relative_rms(result: RunResult, residual: np.ndarray) -> float:
     return float(np.sqrt(np.mean(residual[audited] ** 2) / np.mean(scale[audited] ** 2)))
 
 
-@pytest.mark.parametrize("name", ["pp_slow", "pp_fast", "pf_carry"])
+@pytest.mark.parametrize("name", ["pp_slow", "pp_fast", "pf_carry", "hetero_carry"])
 def test_audit_closes_with_P_ref_and_fails_without(name: str, request) -> None:
     """RK4 at 1 ms: with P_ref booked the relative audit residual is <= 1e-5 (measured 6e-10
-    slow PP, 4e-7 fast PP, ~1e-9 PF) and the run is certified (passivity while moving, the
-    certificate after). Leaving P_ref out, the same figure exceeds the verdict's RK4 tolerance
-    (1e-3): the term is real, not a rounding-level correction."""
+    slow PP, 4e-7 fast PP, ~1e-9 PF, also with a UR10e follower) and the run is certified
+    (passivity while moving, the certificate after). Leaving P_ref out, the same figure
+    exceeds the verdict's RK4 tolerance (1e-3): the term is real, not a rounding-level
+    correction."""
     result: RunResult = request.getfixturevalue(name)
     s = result.summary
     assert s["status"] == "completed"
