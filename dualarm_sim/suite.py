@@ -295,7 +295,7 @@ if _IMPORT_ERROR is None:
             m, d, scene = physics.model.ptr, physics.data.ptr, self.setup.scene
             mujoco.mj_fwdPosition(m, d)  # after mj_step the kinematics are the pre-step state's
             st = measure(m, d, scene)
-            sp = self.setup.controller.references.at(self._k * self._h)
+            sp = self.setup.controller.references.setpoint_at(self._k * self._h)  # on a path
             leader_error = np.concatenate([st.p[0] - sp.p_1d, rotation_vector(st.R[0] @ sp.R_1d.T)])
             values = (st.p[1], st.R[1].ravel(), st.xdot[1], st.F_s, sp.F_d, leader_error, [d.time])
             return OrderedDict(

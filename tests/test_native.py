@@ -141,7 +141,22 @@ def _metrics(summary: dict) -> dict[str, float]:
     return out
 
 
-@pytest.mark.parametrize("name", SHIPPED)
+# A load path (targets.path) moves the targets at each RK4 stage's time; the compiled law acts
+# on a setpoint written at step boundaries, so path scenarios run on python only (tested below).
+COMPILED = [n for n in SHIPPED if not load_scenario(n).targets.path]
+
+
+def test_a_path_scenario_runs_on_python_and_refuses_compiled() -> None:
+    """auto falls back to python, naming why; "compiled" is refused with one line."""
+    for name in set(SHIPPED) - set(COMPILED):
+        setup = setup_run(load_scenario(name, ["run.duration=0.01"]))
+        assert setup.backend == "python" and "targets.path" in setup.backend_reason
+        with pytest.raises(ScenarioError, match=r"targets\.path .* python backend only"):
+            setup_run(load_scenario(name, ["run.duration=0.01", "controller.backend=compiled"]))
+    assert len(SHIPPED) - len(COMPILED) == 2  # pp_transport, pf_transport
+
+
+@pytest.mark.parametrize("name", COMPILED)
 def test_shipped_scenario_runs_alike_on_both_backends(name: str, tmp_path) -> None:
     """Every shipped scenario, shortened (sampled, delayed and noisy ones included):
     trajectories (the monitor's qpos, qvel, W, tau) and summary metrics agree to
@@ -306,7 +321,7 @@ def test_missing_library_falls_back_and_compiled_is_refused(tmp_path, monkeypatc
 
 
 @pytest.mark.parametrize(
-    "name", [n for n in SHIPPED if load_scenario(n).controller.mode != "sampled"]
+    "name", [n for n in COMPILED if load_scenario(n).controller.mode != "sampled"]
 )
 def test_linearize_gives_the_same_verdict_on_both_backends(name: str) -> None:
     """`linearize` on each shipped continuous scenario (a sampled one's period map is always

@@ -99,6 +99,12 @@ def default_matches(cell: str, default: Any) -> bool:
         return text == "[]"
     if isinstance(default, tuple) and all(x == 0 for x in default):
         return text == "zeros"
+    if isinstance(default, tuple) and text.startswith("["):  # written as a TOML list
+        try:
+            listed = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            return False
+        return [float(x) for x in listed] == [float(x) for x in default]
     values = set(default) if isinstance(default, tuple) else {default}
     if len(values) != 1:
         return False  # a per-axis default the README would have to list
@@ -126,6 +132,8 @@ def test_the_schema_check_itself_catches_a_wrong_default() -> None:
     assert default_matches("1e4", 1.0e4) and not default_matches("1e5", 1.0e4)
     assert default_matches("0 (off)", 0.0) and default_matches('`"RK4"`', "RK4")
     assert not default_matches("zeros", (0.0, 1.0)) and not default_matches("true", False)
+    assert default_matches("[0, 0, 1]", (0.0, 0.0, 1.0))
+    assert not default_matches("[0, 1, 0]", (0.0, 0.0, 1.0))
 
 
 def test_bounds_the_readme_quotes() -> None:
@@ -182,13 +190,20 @@ def test_topic_table_lists_the_recorded_layout(topic: str, layout: tuple) -> Non
 
 # ---------------------------------------------------------------------- summary, verdicts
 def test_summary_table_names_every_summary_field() -> None:
-    summary = dualarm_sim.run("pp_hold", ["run.duration=0.02"]).summary
+    """Against the fields of real runs: a held load, and a carried one (`tracking` exists only
+    when targets.path is set)."""
+    held = dualarm_sim.run("pp_hold", ["run.duration=0.02"]).summary
+    carried = dualarm_sim.run(
+        "pp_transport", ["run.duration=0.02", "targets.path=[{t = 0.01, offset = [0, 0, 0.001]}]"]
+    ).summary
+    assert "tracking" in carried and "tracking" not in held
+    fields = set(held) | set(carried)
     rows = table("| field | meaning |")
     named = {k for row in rows for k in TICKED.findall(row[0])}  # the rows' own fields
     mentioned = named | {k for row in rows for k in TICKED.findall(row[1])}  # and in a meaning
-    missing = set(summary) - mentioned
+    missing = fields - mentioned
     assert not missing, f"summary fields the README's summary.json table omits: {missing}"
-    assert named <= set(summary), f"README rows for fields a summary lacks: {named - set(summary)}"
+    assert named <= fields, f"README rows for fields a summary lacks: {named - fields}"
 
 
 def test_quickstart_states_the_shipped_scenarios_expected_verdicts() -> None:

@@ -12,7 +12,11 @@ Power balance at each state x_k (THEORY section 4):
 * known: every other power term the model knows, each weighted like its arm's kinetic energy
   in V (PF: 1/(1+kf) on the follower): joint damping -qd^T B qd, actuator saturation
   qd^T (clamped - commanded), follower damping (PF option), injected power (testing), and in
-  sampled mode the zero-order-hold term qd^T (tau_held - tau_law(x)).
+  sampled mode the zero-order-hold term qd^T (tau_held - tau_law(x)), and the reference power
+  P_ref of moving targets (THEORY section 7: dV/dt at frozen state; V and the law at state k
+  use the targets at t_k, as the in-step law does at each stage's time), and the constraint
+  power qd^T qfrc_constraint of joint friction loss and joint limits (computed only at states
+  with an active constraint, from the law's torque there, or the held torque in sampled mode).
 * residual: what the V formula does not explain (integration error, unmodelled power such as
   a wrong gravity model).
 
@@ -25,7 +29,9 @@ and hide RK4's accuracy, MUJOCO_NOTES), centred where possible and one-sided at 
 a smooth interval. All five values are evaluated against the setpoint of the step being
 audited, so a setpoint jump does not enter the derivative; it is booked as ``P_setpoint`` =
 (V_after - V_before) / h at the jump step, and stencils that straddle a jump (the dynamics have
-a kink there) are left out of the audit statistics (``audited`` is False there).
+a kink there) are left out of the audit statistics (``audited`` is False there). So are
+stencils across a change in the number of active constraints (a joint limit engaging or
+releasing).
 
 In sampled mode the applied torque jumps at every sample, so dV/dt has a kink there too: each
 stencil stays inside one hold interval (the steps with the same held torque; state k belongs to
@@ -51,14 +57,16 @@ import numpy as np
 from dualarm_sim.controllers.base import ArmsState, Controller
 from dualarm_sim.controllers.laws import spring_wrench
 from dualarm_sim.controllers.measure import frames_into, jacobians
-from dualarm_sim.controllers.references import References
+from dualarm_sim.controllers.references import References, Setpoint
 from dualarm_sim.monitor.lyapunov import (
     Geometry,
     LyapunovForm,
     potential,
     predicted_dissipation,
+    reference_power,
     spring_energy,
 )
+from dualarm_sim.native.backend import actuation_scratch
 from dualarm_sim.scene import Scene
 
 MONITOR_FIELDS: tuple[tuple[str, int], ...] = (
@@ -81,8 +89,13 @@ MONITOR_FIELDS: tuple[tuple[str, int], ...] = (
     ("energy_mujoco_spring", 1),
     ("V_spring", 1),
     ("kinetic_joint_space", 1),
+    ("P_ref", 1),  # power the moving targets put into V (THEORY section 7); 0 at rest
+    ("P_constraint", 1),  # qd . qfrc_constraint: joint friction loss and joint limits
 )
-_POWER_TERMS = ("P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling")
+_POWER_TERMS = (
+    "P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling", "P_ref",
+    "P_constraint",
+)  # fmt: skip
 
 # Five-point first-derivative stencils (multiply by 1/(12 h)), indexed by the position of the
 # audited sample in its window of five: one-sided at the ends, central in the middle.
@@ -149,6 +162,9 @@ class EnergyMonitor:
         self.t = np.arange(n) * self.h
         self.fields = {name: np.zeros(n) for name, _ in MONITOR_FIELDS if name != "audited"}
         self.segment = np.zeros(n, dtype=int)
+        # active constraint rows (nefc) per state: a limit engaging or releasing is a kink in
+        # the dynamics, so stencils across a change are left out of the audit, like jumps
+        self.n_constraints = np.zeros(n, dtype=int)
         self.hold = np.zeros(n, dtype=int)  # hold-interval id of each state (sampled mode)
         self.audited = np.zeros(n, dtype=bool)
         self.speed = np.zeros((n, 2, 2))
@@ -173,6 +189,7 @@ class EnergyMonitor:
         self._ctrl = np.zeros((B, nv))
         self._energy = np.zeros((B, 2))
         self._xipos = np.zeros((B, m.nbody, 3))
+        self._qfrc_con = np.zeros((B, nv))
         self._block_start = 0  # first state index in the block buffers
         self._observed = 0  # states observed so far
         self._processed = 0  # states whose per-state quantities are computed
@@ -216,6 +233,11 @@ class EnergyMonitor:
         # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
         self._energy[b] = s.energy  # potential (gravity + tendon springs), kinetic
         self._xipos[b] = s.xipos  # the gravity potential is taken off per block
+        self.segment[k] = self.references.index_at(k * self.h)
+        self._qfrc_con[b] = 0.0
+        self.n_constraints[k] = s.nefc
+        if s.nefc:  # friction loss or a joint at its limit: the constraint force needs the law
+            self._constraint_force(data, k, b)
         if self.sampled:
             # The arms' actuator force (ctrl of the python backend's motors, the plugin's held
             # output on the compiled one) is the torque held during step k - 1; state 0 gets
@@ -227,10 +249,26 @@ class EnergyMonitor:
             elif k > 1:
                 self.hold[k] = self.hold[k - 1] + int(np.any(ctrl != self._previous_ctrl))
             self._previous_ctrl = ctrl.copy()
-        self.segment[k] = self.references.index_at(k * self.h)
         self._observed = k + 1
         if b + 1 == self._block:
             self._process()
+
+    def _constraint_force(self, data: mujoco.MjData, k: int, b: int) -> None:
+        """qfrc_constraint at state k (scratch holds its kinematics): the actuation the state
+        gets (the law at state k and its time; the held torque in sampled mode), then MuJoCo's
+        acceleration and constraint stages. Never touches ``data``'s state."""
+        m, s = self.model, self.scratch
+        sp = None if self.sampled else self.references.setpoint_at(k * self.h, int(self.segment[k]))
+        if actuation_scratch(m, data, s, sp):
+            pass  # the compiled law: its plugin computes the actuation (native/backend.py)
+        elif sp is None:
+            s.ctrl[:] = data.ctrl
+        else:
+            self.controller.write(s, self.controller.evaluate(m, s, sp).tau)
+        mujoco.mj_fwdActuation(m, s)
+        mujoco.mj_fwdAcceleration(m, s)
+        mujoco.mj_fwdConstraint(m, s)
+        self._qfrc_con[b] = s.qfrc_constraint
 
     # -- per block: everything else, vectorised ---------------------------------------------
     def _process(self) -> None:
@@ -247,8 +285,9 @@ class EnergyMonitor:
             p=geo.p, R=geo.R, xdot=xdot, J=J, p_G=geo.p_G, R_G=geo.R_G, F_s=F_s, qvel=qvel
         )
         segs = self.segment[lo:hi]
-        sp = self.references.gather(segs)
-        W = self._law(state, segs)
+        t = self.t[lo:hi]
+        sp = self.references.gather_at(segs, t)  # targets at each state's own time
+        W = self._law(state, sp)
         g = self.controller.gains
         tau_law = np.einsum("baij,bai->bj", J, W) + g.joint_power_injection * qvel
         kin = 0.5 * qvel * Mqd  # per-dof; M is block diagonal, so per-arm sums are exact
@@ -261,6 +300,8 @@ class EnergyMonitor:
         f["V"][:] = kin_w + U
         f["kinetic_joint_space"][:] = kin.sum(axis=1)
         f["V_spring"][:] = spring_energy(geo, self.form.ks, self.form.kr)
+        if self.references.path is not None:
+            f["P_ref"][:] = reference_power(self.form, geo, sp, *self.references.rates(sp, t))
         # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
         U_gravity = -np.einsum("b,kbj,j->k", self._mass, self._xipos[:nb], self._gravity)
         f["energy_mujoco_kinetic"][:] = self._energy[:nb, 1]
@@ -269,6 +310,7 @@ class EnergyMonitor:
         f["dVdt_predicted"][:] = predicted_dissipation(self.form, xdot)
         f["P_joint_damping"][:] = -np.sum(wq * self._damping * qvel, axis=1)
         f["P_injected"][:] = g.joint_power_injection * np.sum(wq * qvel, axis=1)
+        f["P_constraint"][:] = np.sum(wq * self._qfrc_con[:nb], axis=1)
         if self.form.strategy == "pf" and (g.follower_kv or g.follower_kv_rot):
             v2 = xdot[:, 1]
             f["P_follower_damping"][:] = -self.form.kinetic_weights[1] * (
@@ -297,18 +339,19 @@ class EnergyMonitor:
         self._processed = hi
         self._block_start = hi
 
-    def _law(self, state: ArmsState, segs: np.ndarray) -> np.ndarray:
+    def _law(self, state: ArmsState, sp: Setpoint) -> np.ndarray:
         if self.controller.vectorised:
-            return self.controller.law(state, self.references.gather(segs))
+            return self.controller.law(state, sp)
         rows = []
-        for b, seg in enumerate(segs):
+        names = ("p_1d", "R_1d", "p_2d", "R_2d", "F_d")
+        for b in range(len(state.p)):
             one = ArmsState(*(getattr(state, f)[b] for f in ArmsState.__dataclass_fields__))
-            rows.append(self.controller.law(one, self.references.setpoints[seg]))
+            rows.append(self.controller.law(one, Setpoint(*(getattr(sp, n)[b] for n in names))))
         return np.array(rows)
 
     def _U_against(self, j: int, seg: int) -> float:
         geo = Geometry(p=self.p[j], R=self.R[j], p_G=self.p_G[j], R_G=self.R_G[j])
-        return float(potential(self.form, geo, self.references.setpoints[seg]))
+        return float(potential(self.form, geo, self.references.setpoint_at(self.t[j], seg)))
 
     def _V_window(self, lo: int, seg: int) -> np.ndarray:
         V = self.fields["V"][lo : lo + 5].copy()
@@ -339,6 +382,8 @@ class EnergyMonitor:
             stencil = _STENCILS[k - lo] / (12.0 * h)
             seg = self.segment[k]
             smooth = inside & np.all(self.segment[window] == seg[:, None], axis=1)
+            nc = self.n_constraints
+            smooth &= np.all(nc[window] == nc[k][:, None], axis=1)
             V = f["V"][window]
             for i in np.flatnonzero(np.any(self.segment[window] != seg[:, None], axis=1)):
                 V[i] = self._V_window(int(lo[i]), int(seg[i]))
@@ -379,7 +424,7 @@ class EnergyMonitor:
         return self._observed
 
     def monitor_rows(self, rows: range) -> np.ndarray:
-        """/monitor rows of the given states, fields in MONITOR_FIELDS order, (n, 18)."""
+        """/monitor rows of the given states, fields in MONITOR_FIELDS order, (n, 21)."""
         sl = slice(rows.start, rows.stop)
         columns = [
             self.audited[sl].astype(float) if name == "audited" else self.fields[name][sl]

@@ -172,8 +172,10 @@ def discrete_audit(
     )
     sampling = per_period(powers["P_sampling"])
     vmax = float(np.max(np.abs(V))) if n else 0.0
-    # Setpoint jumps are booked energy, not a rise of V: take them off the period's change.
-    jumps = per_period(powers["P_setpoint"])
+    # Setpoint jumps and the reference port's work (moving targets, THEORY section 7) are
+    # booked energy, not a rise of V: take them off the period's change.
+    P_ref = powers.get("P_ref")
+    jumps = per_period(powers["P_setpoint"] + (0.0 if P_ref is None else P_ref))
     tol = rel_tol * gross + abs_tol_W * P * h + roundoff * vmax
     excess = (dV - jumps) - tol
     residual = dV - booked

@@ -19,9 +19,9 @@ Verdicts, in the order they are decided:
   audited step; sampled mode: V rises over some control period beyond its tolerance (the
   discrete-time certificate, THEORY section 8; inside a hold interval V may rise, the ZOH
   injects energy there, so in-interval dV/dt is reported but not judged). Either mode: V net
-  of booked injected energy (setpoint jumps, testing injection) rises from its running
-  minimum by more than the tolerance allows over that stretch (below; sampled: V at the
-  sample instants). The first time and the largest excess are reported.
+  of booked injected energy (setpoint jumps, testing injection, reference-port work P_ref)
+  rises from its running minimum by more than the tolerance allows over that stretch (below;
+  sampled: V at the sample instants). The first time and the largest excess are reported.
 * ``consistent``: the audit closes with V non-increasing, but some precondition of THEORY's
   certificate is unmet (`monitor/preconditions.py`): true along this run, proven for nothing
   else.
@@ -381,7 +381,9 @@ def decide(
         window_scale[shift:] = np.maximum(window_scale[shift:], scale[:-shift])
         window_scale[:-shift] = np.maximum(window_scale[:-shift], scale[shift:])
     tol_pos = tol_rel * window_scale + POS_ABS_TOL_W + ROUNDOFF * vmax / h
-    excess = np.where(audited, dVdt - tol_pos, -np.inf)
+    # Moving targets (THEORY section 7): the claim is passivity, dV/dt <= P_ref; P_ref = 0 at rest.
+    P_ref = f.get("P_ref", np.zeros_like(dVdt))
+    excess = np.where(audited, dVdt - P_ref - tol_pos, -np.inf)
     positive = excess > 0
     first = float(series.t[np.argmax(positive)]) if positive.any() else None
     res = f["residual"][audited]
@@ -409,7 +411,13 @@ def decide(
         found = equilibrium.found
     min_eig, max_eig = float(eig.min()), float(eig.max())
     pd = bool(min_eig > PD_REL_TOL * max_eig)
-    booked = (f["P_setpoint"] + f["P_injected"]) * h  # [J] per step, energy put in on purpose
+    # [J] per step, energy put in on purpose: setpoint jumps, testing injection, and the work
+    # of moving targets through the reference port (THEORY section 7; P_ref is smooth, so the
+    # trapezoid over each step, second order, keeps it within the audit's tolerance).
+    P_ref_W = f.get("P_ref", np.zeros_like(V))
+    ref_J = np.zeros_like(V)
+    ref_J[1:] = 0.5 * h * (P_ref_W[1:] + P_ref_W[:-1])
+    booked = (f["P_setpoint"] + f["P_injected"]) * h + ref_J
     cycle = limit_cycle(
         V, series.saturated, late=LATE_FRACTION, min_saturated=LIMIT_CYCLE_SATURATED,
         min_decay=LIMIT_CYCLE_DECAY,

@@ -55,18 +55,29 @@ class BackendChoice:
     reason: str
 
 
-def compiled_unavailable(controller_cls: type[Controller], mode: str) -> str | None:
-    """Why the compiled backend cannot run this controller (in this mode), or None."""
+def compiled_unavailable(
+    controller_cls: type[Controller], mode: str, *, moving_targets: bool = False
+) -> str | None:
+    """Why the compiled backend cannot run this controller (in this mode), or None.
+
+    ``moving_targets``: the scenario has a load path (targets.path). The plugin acts on a
+    piecewise-constant setpoint written at step boundaries; a path moves the targets at each
+    RK4 stage's time (THEORY section 7), which only the python law follows today.
+    """
     if controller_cls not in COMPILED_LAWS:
         return (
             f"controller {controller_cls.__name__} has no compiled law "
             "(third-party plugins run on the python backend)"
         )
+    if moving_targets:
+        return "targets.path (moving references) runs on the python backend only"
     status = load_plugin()
     return None if status.loaded else status.reason
 
 
-def choose_backend(requested: str, controller_cls: type[Controller], mode: str) -> BackendChoice:
+def choose_backend(
+    requested: str, controller_cls: type[Controller], mode: str, *, moving_targets: bool = False
+) -> BackendChoice:
     """Resolve ``controller.backend``; "auto" falls back to python with a one-line notice on
     stderr (once per process and reason) when the library itself is unavailable.
 
@@ -74,7 +85,7 @@ def choose_backend(requested: str, controller_cls: type[Controller], mode: str) 
     """
     if requested == "python":
         return BackendChoice("python", 'controller.backend = "python"')
-    why_not = compiled_unavailable(controller_cls, mode)
+    why_not = compiled_unavailable(controller_cls, mode, moving_targets=moving_targets)
     if why_not is None:
         return BackendChoice("compiled", f"compiled law library loaded ({requested})")
     if requested == "compiled":
@@ -210,3 +221,29 @@ class CompiledStepper:
         if k == 0 or self.controller.setpoint is not self._written:
             self.write_setpoint(data, self.controller.setpoint)
         mujoco.mj_step(model, data)
+
+
+def actuation_scratch(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    scratch: mujoco.MjData,
+    setpoint: Setpoint | None,
+) -> bool:
+    """Make ``scratch``'s next mj_fwdActuation give the actuation ``data``'s compiled law gives
+    the state scratch holds: the plugin state copied from ``data``, then, continuous, the
+    ``setpoint`` written (the law is evaluated at scratch's state); sampled (``setpoint``
+    None), the step marked as sampled already, so the plugin outputs the torque it holds (the
+    one held during the step that ended at this state; law_plugin.c's ``o_flag``, right after
+    the step counter at SETPOINT_SIZE, for a plugin without an external follower wrench, as
+    the runner builds it). Returns False (nothing done) for a model without the plugin.
+    """
+    instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
+    if instance < 0:
+        return False
+    adr, num = int(model.plugin_stateadr[instance]), int(model.plugin_statenum[instance])
+    scratch.plugin_state[adr : adr + num] = data.plugin_state[adr : adr + num]
+    if setpoint is None:
+        scratch.plugin_state[adr + SETPOINT_SIZE + 1] = 1.0  # o_flag: this step sampled
+    else:
+        scratch.plugin_state[adr : adr + SETPOINT_SIZE] = flat_setpoint(setpoint)
+    return True

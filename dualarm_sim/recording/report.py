@@ -45,7 +45,10 @@ VERDICT_COLOURS = {
     "violated": "#ef6c00",
     "diverged": "#b71c1c",
 }
-BOOKED_TERMS = ("P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling")
+BOOKED_TERMS = (
+    "P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling",
+    "P_ref", "P_constraint",
+)  # fmt: skip
 """Booked power terms drawn in the dV/dt panel (P_setpoint is marked, not drawn)."""
 XYZ_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # x red, y green, z blue (as world axes)
 RESIDUAL_DECADES = 10  # decades of relative residual shown below the top of the panel
@@ -287,7 +290,9 @@ def _panel_power(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | No
     shown: list[np.ndarray] = []
     styles = [("dVdt", "dV/dt measured", "#000000", 1.4, "-")]
     styles.append(("dVdt_predicted", "predicted dissipation", "#e377c2", 1.2, "--"))
-    term_colours = ("#8c564b", "#17becf", "#bcbd22", "#9467bd", "#ff7f0e")  # none red: markers
+    term_colours = (
+        "#8c564b", "#17becf", "#bcbd22", "#9467bd", "#ff7f0e", "#2ca02c", "#7f7f7f",
+    )  # fmt: skip  # none red: markers
     styles += [(n, n, c, 1.0, "-") for n, c in zip(BOOKED_TERMS, term_colours, strict=True)]
     zero = []
     for name, label, colour, lw, ls in styles:

@@ -79,6 +79,8 @@ SCALAR_COLOURS: dict[str, Rgb] = {
     "P_injected": (197, 176, 213),
     "P_sampling": (255, 127, 14),
     "P_setpoint": (214, 39, 40),
+    "P_ref": (44, 160, 44),
+    "P_constraint": (140, 86, 75),
     "P_known": (174, 199, 232),
     "residual": (255, 221, 87),
     "audited": (150, 150, 150),
@@ -90,6 +92,7 @@ UNITS: dict[str, str] = {
     "V": "J", "V_kinetic": "J", "V_potential": "J", "dVdt": "W", "dVdt_predicted": "W",
     "dKdt": "W", "P_joint_damping": "W", "P_saturation": "W", "P_follower_damping": "W",
     "P_injected": "W", "P_sampling": "W", "P_setpoint": "W", "P_known": "W", "residual": "W",
+    "P_ref": "W", "P_constraint": "W",
     "audited": "0/1", "energy_mujoco_kinetic": "J", "energy_mujoco_spring": "J", "V_spring": "J",
     "kinetic_joint_space": "J", "sensor_force": "N", "sensor_torque": "N m",
     "internal_force": "N", "qpos": "rad", "qvel": "rad/s", "tau": "N m", "saturated": "0/1",
@@ -187,7 +190,10 @@ def topic_parts(header: RunHeader) -> list[tuple[str, SeriesPart, slice]]:
     return out
 
 
-BOOKED_TERMS = ("P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling")
+BOOKED_TERMS = (
+    "P_joint_damping", "P_saturation", "P_follower_damping", "P_injected", "P_sampling",
+    "P_ref", "P_constraint",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
