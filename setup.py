@@ -19,7 +19,11 @@ from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 LIBRARY = "dualarm_sim.native.libdualarm_law"
-SOURCES = ["dualarm_sim/native/src/law_core.c", "dualarm_sim/native/src/law_plugin.c"]
+SOURCES = [
+    "dualarm_sim/native/src/law_core.c",
+    "dualarm_sim/native/src/law_plugin.c",
+    "dualarm_sim/native/src/monitor_plugin.c",
+]
 
 
 def _warn(message: str) -> None:

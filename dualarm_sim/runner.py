@@ -26,6 +26,7 @@ from dualarm_sim import paths
 from dualarm_sim.build import RunSetup, setup_run
 from dualarm_sim.controllers.execution import control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor
+from dualarm_sim.monitor.in_step import InStepObserver
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.monitor.verdict import Verdict, decide
 from dualarm_sim.rotation import rotation_vector
@@ -129,11 +130,14 @@ def run(
     out_dir: Path | None = None,
     sinks: Callable[[RunSetup, Path], Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    compiled_monitor: bool = True,
 ) -> RunResult:
     """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
 
     ``sinks(setup, run_dir)`` returns a recorder (with ``append``, ``pose_due``,
     ``append_pose``, ``close``) or None; ``progress(step, n_steps)`` is called every 100 steps.
+    ``compiled_monitor``: feed the monitor from the monitor sensor plugin when the model has
+    one (compiled backend; monitor/in_step.py); False = the Python reference path.
     Raises ScenarioError before anything is written if the scenario cannot run or ``out_dir``
     already holds a run.
     """
@@ -164,11 +168,17 @@ def run(
     recorder = sinks(setup, run_dir) if sinks is not None else None
     h = float(model.opt.timestep)
 
+    feed = InStepObserver.attach(monitor) if compiled_monitor else None
+
     def observe(k: int) -> None:
-        monitor.observe(data, k)
+        if feed is None:
+            monitor.observe(data, k)
+        else:
+            feed.observe(data, k)
         if recorder is not None and recorder.pose_due(round(k * h * 1e9)):
             # the monitor's scratch data holds the kinematics of state k
-            recorder.append_pose(round(k * h * 1e9), _body_poses(monitor.scratch))
+            scratch = monitor.scratch if feed is None else feed.kinematics(data)
+            recorder.append_pose(round(k * h * 1e9), _body_poses(scratch))
 
     def emit() -> None:
         rows = monitor.ready()
@@ -208,6 +218,8 @@ def run(
         status = "interrupted"
         wall = time.perf_counter() - t0
     finally:
+        if feed is not None:
+            feed.finish(data, steps, diverged=status == "diverged")
         monitor.finish()
         emit()
         if recorder is not None:

@@ -57,6 +57,7 @@ from dualarm_sim.monitor.lyapunov import (
     predicted_dissipation,
     spring_energy,
 )
+from dualarm_sim.native.monitor_mjcf import SensorLayout
 from dualarm_sim.scene import Scene
 
 MONITOR_FIELDS: tuple[tuple[str, int], ...] = (
@@ -229,6 +230,55 @@ class EnergyMonitor:
         self._observed = k + 1
         if b + 1 == self._block:
             self._process()
+
+    def observe_rows(self, rows: np.ndarray, k: int, layout: SensorLayout) -> None:
+        """Capture states k .. k + len(rows) - 1 from monitor-sensor rows (n, layout.dim).
+
+        The compiled path of `observe` (monitor/in_step.py): the rows hold what `observe` reads
+        from its scratch MjData, computed in C inside the step (native/src/monitor_plugin.c),
+        so the per-block arithmetic below is the same code on the same numbers.
+        """
+        if k != self._observed:
+            raise ValueError(
+                f"states must be observed in order: expected {self._observed}, got {k}"
+            )
+        f, nv, done = layout.fields, self.model.nv, 0
+        while done < len(rows):
+            b = k + done - self._block_start
+            c = min(len(rows) - done, self._block - b)
+            r, ks = rows[done : done + c], slice(k + done, k + done + c)
+            self.qpos[ks] = r[:, f["qpos"]]
+            self.qvel[ks] = r[:, f["qvel"]]
+            self.p[ks] = r[:, f["p"]].reshape(c, 2, 3)
+            self.R[ks] = r[:, f["R"]].reshape(c, 2, 3, 3)
+            self.p_G[ks] = r[:, f["p_G"]]
+            self.R_G[ks] = r[:, f["R_G"]].reshape(c, 3, 3)
+            self._J[b : b + c] = r[:, f["J"]].reshape(c, 2, 6, nv)
+            self._Mqd[b : b + c] = r[:, f["Mqd"]]
+            self._gravcomp[b : b + c] = r[:, f["gravcomp"]]
+            self._energy[b : b + c] = r[:, f["energy"]]
+            self._xipos[b : b + c] = r[:, f["xipos"]].reshape(c, -1, 3)
+            if self.sampled:
+                ctrl = self._ctrl[b : b + c]
+                ctrl[:, self._dof_adr] = r[:, f["actuator_force"]][:, self._act]
+                for i in range(c):  # as observe: state 0 gets step 0's torque
+                    j = k + done + i
+                    if j == 1:
+                        self._ctrl[b + i - 1] = ctrl[i]
+                    elif j > 1:
+                        changed = np.any(ctrl[i] != self._previous_ctrl)
+                        self.hold[j] = self.hold[j - 1] + int(changed)
+                    self._previous_ctrl = ctrl[i].copy()
+            t = np.arange(ks.start, ks.stop) * self.h
+            if len(self.references.times) == 1:
+                self.segment[ks] = 0
+            else:  # References.index_at, vectorised
+                times = np.asarray(self.references.times, dtype=float)
+                self.segment[ks] = np.searchsorted(times, t + 1e-9, side="right") - 1
+            done += c
+            self._observed = k + done
+            if b + c == self._block:
+                self._process()
 
     # -- per block: everything else, vectorised ---------------------------------------------
     def _process(self) -> None:

@@ -33,6 +33,7 @@ from dualarm_sim.native.mjcf import (
     law_config,
     with_law_plugin,
 )
+from dualarm_sim.native.monitor_mjcf import with_monitor_sensor
 from dualarm_sim.scene import Scene
 
 BACKENDS = ("auto", "compiled", "python")
@@ -116,7 +117,8 @@ def compiled_scene(
         sampled=sampled,
         sensor=sensor,
     )
-    xml = with_law_plugin(scene.xml, config, names)
+    # the monitor's per-step quantities come from a sensor plugin beside the law (in_step.py)
+    xml = with_monitor_sensor(with_law_plugin(scene.xml, config, names), sites)
     model = compile_model(xml)
     for arm in scene.arms:  # same elements in the same order: every handle still holds
         for i in arm.actuator_ids:

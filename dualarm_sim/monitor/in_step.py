@@ -1,0 +1,75 @@
+"""The compiled monitor path: the energy monitor fed from the monitor sensor plugin's rows.
+
+With the compiled backend the model carries ``dualarm.monitor`` (native/src/monitor_plugin.c),
+a sensor plugin evaluated in mj_sensorVel of each step's first forward pass. After mj_step
+the main data's derived quantities, sensordata included, describe the state the step started
+from (MUJOCO_NOTES; RK4's later stages skip sensors), so the row read after step k is state
+k's: the monitor runs one state behind the physics, and the last state (never the start of a
+step) is evaluated once more on a scratch MjData with mj_fwdPosition, mj_fwdVelocity and
+mj_sensorVel, exactly the quantities the Python path computes for every state.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from dualarm_sim.monitor.energy_monitor import EnergyMonitor
+from dualarm_sim.native.monitor_mjcf import SensorLayout
+
+
+class InStepObserver:
+    """Feeds ``monitor`` from the monitor sensor of ``model`` (`attach` returns None when the
+    model has none). ``observe(data, k)`` is called where the Python path's
+    ``monitor.observe(data, k)`` is (state k = after k steps); ``finish(data, steps,
+    diverged)`` captures what the lag left out."""
+
+    def __init__(self, monitor: EnergyMonitor, layout: SensorLayout) -> None:
+        self.monitor = monitor
+        self.layout = layout
+        self.model = monitor.model
+        self.scratch = mujoco.MjData(self.model)
+        self._rows = slice(layout.adr, layout.adr + layout.dim)
+
+    @staticmethod
+    def attach(monitor: EnergyMonitor) -> InStepObserver | None:
+        layout = SensorLayout.of(monitor.model)
+        return None if layout is None else InStepObserver(monitor, layout)
+
+    def observe(self, data: mujoco.MjData, k: int) -> None:
+        """After step k - 1 (k >= 1): sensordata holds state k - 1; state 0 waits for step 0."""
+        if k >= 1 and self.monitor.n_observed == k - 1:
+            self.monitor.observe_rows(data.sensordata[None, self._rows], k - 1, self.layout)
+
+    def finish(self, data: mujoco.MjData, steps: int, diverged: bool) -> None:
+        """End of run after ``steps`` steps: the pre-step state of the last step if the loop
+        left it out, then (unless the last step diverged) the final state."""
+        if steps >= 1 and self.monitor.n_observed == steps - 1:
+            self.monitor.observe_rows(data.sensordata[None, self._rows], steps - 1, self.layout)
+        if not diverged and self.monitor.n_observed == steps:
+            self.monitor.observe_rows(final_row(self.model, self.scratch, data, self.layout)[None],
+                                      steps, self.layout)  # fmt: skip
+
+    def kinematics(self, data: mujoco.MjData) -> mujoco.MjData:
+        """The scratch data with the position kinematics of ``data``'s current qpos (for the
+        recorder's body poses at the state just stepped to)."""
+        self.scratch.qpos[:] = data.qpos
+        mujoco.mj_kinematics(self.model, self.scratch)
+        return self.scratch
+
+
+def final_row(
+    model: mujoco.MjModel, scratch: mujoco.MjData, data: mujoco.MjData, layout: SensorLayout
+) -> np.ndarray:
+    """The monitor row of ``data``'s current state (one not yet started as a step), (dim,).
+
+    The actuator force is ``data``'s: the torque of the step that led here, as the sensor
+    reads it at the start of the next step.
+    """
+    scratch.qpos[:] = data.qpos
+    scratch.qvel[:] = data.qvel
+    scratch.actuator_force[:] = data.actuator_force
+    mujoco.mj_fwdPosition(model, scratch)
+    mujoco.mj_fwdVelocity(model, scratch)
+    mujoco.mj_sensorVel(model, scratch)
+    return scratch.sensordata[layout.adr : layout.adr + layout.dim].copy()
