@@ -246,12 +246,13 @@ def test_an_internal_error_is_shown_then_rerun_on_resume(
 
     plan = plan_sweep(SweepSpec("pp_hold", grids=("model.ks=1e3:1e5:log2",), sets=SHORT))
     monkeypatch.setattr(runner, "run", flaky)
-    first = run_sweep(plan, tmp_path, workers=0)
+    # one runner.run per point (rollout groups step without it: test_sweep_rollout.py)
+    first = run_sweep(plan, tmp_path, workers=0, rollout_threads=0)
     assert first.counts == {"certified": 1, "error": 1}
     failed = rows_by_id(tmp_path)[1]
     assert (failed["status"], failed["error"]) == ("failed", "RuntimeError: boom second line")
     monkeypatch.setattr(runner, "run", real_run)
-    second = run_sweep(plan, tmp_path, workers=0)
+    second = run_sweep(plan, tmp_path, workers=0, rollout_threads=0)
     assert second.n_new == 1 and second.counts == {"certified": 2}
     assert [r["status"] for r in rows_by_id(tmp_path)] == ["completed", "completed"]
 

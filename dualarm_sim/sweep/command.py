@@ -130,6 +130,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             workers=workers,
             scheduler=args.scheduler,
             max_points=args.max_points,
+            rollout_threads=args.rollout_threads,
             on_start=on_start,
             on_row=on_row,
         )
@@ -192,6 +193,11 @@ def add_sweep_parser(sub: Any) -> argparse.ArgumentParser:
         "of --workers processes",
     )  # fmt: skip
     p.add_argument("--max-points", type=int, metavar="K", help="stop after K new points")
+    p.add_argument(
+        "--rollout-threads", type=int, metavar="T",
+        help="step compiled-backend points in groups with mujoco.rollout on T threads per "
+        "worker (default: cores / workers; 0 = one runner.run per point)",
+    )  # fmt: skip
     p.add_argument(
         "--map", action="append", default=[], metavar="X,Y",
         help="draw a stability map over two swept keys (repeatable; default: the first two)",

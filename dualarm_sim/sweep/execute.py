@@ -451,13 +451,67 @@ Task = tuple[Point, Scenario]
 Results = Iterator[tuple[Point, dict[str, Any]]]
 
 
-def _run_inline(tasks: list[Task]) -> Results:
+def _run_inline(tasks: list[Task], threads: int = 0) -> Results:
     worker_init()
+    if threads:
+        for group in _groups(tasks, threads, 1):
+            rows = _run_group([s for _, s in group], threads)
+            yield from zip([p for p, _ in group], rows, strict=True)
+        return
     for point, scenario in tasks:
         yield point, run_point(scenario)
 
 
-def _run_pool(tasks: list[Task], workers: int) -> Results:
+POINTS_PER_THREAD = 2  # points per rollout thread in one group (memory: see sweep/rollout.py)
+
+
+def _groups(tasks: list[Task], threads: int, workers: int) -> list[list[Task]]:
+    """Tasks in groups of POINTS_PER_THREAD x threads, at least one group per worker."""
+    size = max(1, min(POINTS_PER_THREAD * threads, -(-len(tasks) // max(workers, 1))))
+    return [tasks[i : i + size] for i in range(0, len(tasks), size)]
+
+
+def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]]:
+    """`run_point`'s rows for a group of points, their physics as one rollout
+    on ``nthread`` threads: the same columns and error handling, point by point."""
+    from dualarm_sim.build import setup_run
+    from dualarm_sim.sweep.rollout import roll_out_setups
+
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = [dict.fromkeys(RESULT_COLUMNS) for _ in scenarios]
+    errors: list[list[str]] = [[] for _ in scenarios]
+    setups: dict[int, Any] = {}
+    for i, scenario in enumerate(scenarios):
+        try:
+            setups[i] = setup_run(scenario)
+        except ScenarioError as err:  # the build refuses this point: a result
+            rows[i].update(verdict=ERROR, status=ERROR)
+            errors[i].append(_one_line(err))
+    build = (time.perf_counter() - t0) / len(scenarios)
+    try:
+        summaries = roll_out_setups(list(setups.values()), nthread)
+    except Exception:  # a bug or a crash: each point once more on its own, to be seen
+        return [run_point(s) for s in scenarios]
+    for i, summary in zip(setups, summaries, strict=True):
+        rows[i].update({key: summary.get(key) for key in SUMMARY_COLUMNS})
+        t1 = time.perf_counter()
+        try:
+            linearize = _linearizer()
+            if linearize is not None:
+                lin = linearize(scenarios[i])
+                rows[i]["spectral_radius"] = float(lin.spectral_radius)
+                rows[i]["linearized_verdict"] = str(lin.verdict)
+        except Exception as err:
+            errors[i].append("linearize: " + _one_line(err))
+        rows[i]["wall_time_s"] = build + summary["wall_time_s"] + time.perf_counter() - t1
+    for row, why in zip(rows, errors, strict=True):
+        row["error"] = "; ".join(why) or None
+        if row["wall_time_s"] is None:
+            row["wall_time_s"] = build
+    return rows
+
+
+def _run_pool(tasks: list[Task], workers: int, threads: int = 0) -> Results:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -466,8 +520,14 @@ def _run_pool(tasks: list[Task], workers: int) -> Results:
         mp_context=multiprocessing.get_context("spawn"),
         initializer=pool_worker_init,
     )
-    futures = {}
+    futures: dict[Any, Any] = {}
     try:
+        if threads:  # groups of points, each one rollout on `threads` threads
+            groups = _groups(tasks, threads, workers)
+            futures = {pool.submit(_run_group, [s for _, s in g], threads): g for g in groups}
+            for future in as_completed(futures):
+                yield from zip([p for p, _ in futures[future]], future.result(), strict=True)
+            return
         futures = {pool.submit(run_point, scenario): point for point, scenario in tasks}
         for future in as_completed(futures):
             yield futures[future], future.result()
@@ -545,6 +605,7 @@ def run_sweep(
     workers: int | None = None,
     scheduler: str | None = None,
     max_points: int | None = None,
+    rollout_threads: int | None = None,
     on_start: Callable[[Path, int, int], None] | None = None,
     on_row: Callable[[dict[str, Any], int, int], None] | None = None,
 ) -> SweepResult:
@@ -552,10 +613,13 @@ def run_sweep(
 
     ``workers``: local processes (default: every usable core; 0 = this process); with
     ``scheduler`` (a Dask scheduler address, or "local") the points go to that cluster.
-    ``max_points``: stop after that many new points (the rest stay missing: a way to split
-    a sweep, and the tests' interruption). ``on_start(sweep_dir, n_done, n_points)`` once
-    the directory is open; ``on_row(row, n_done, n_points)`` after each point. Ctrl-C stops
-    the sweep with ``interrupted`` set; the table then holds every finished point.
+    ``rollout_threads``: local points are stepped in groups by `mujoco.rollout` on this many
+    threads per worker (sweep/rollout.py; default: the cores per worker; 0 = one
+    `runner.run` per point). ``max_points``: stop after that many new points (the rest stay
+    missing: a way to split a sweep, and the tests' interruption).
+    ``on_start(sweep_dir, n_done, n_points)`` once the directory is open;
+    ``on_row(row, n_done, n_points)`` after each point. Ctrl-C stops the sweep with
+    ``interrupted`` set; the table then holds every finished point.
     """
     t0 = time.perf_counter()
     n_workers = local_cores() if workers is None else workers
@@ -570,12 +634,19 @@ def run_sweep(
         todo = todo[: max(max_points, 0)]
     n_new, interrupted = 0, False
     if todo:
+        threads = rollout_threads
+        if threads is None:
+            threads = max(1, local_cores() // max(n_workers, 1))
+        if threads < 0:
+            raise ScenarioError(
+                "--rollout-threads", f"--rollout-threads: must be >= 0, got {threads}"
+            )
         if scheduler:
             results = _run_dask(todo, scheduler, max(n_workers, 1))
         elif n_workers == 0:
-            results = _run_inline(todo)
+            results = _run_inline(todo, threads)
         else:
-            results = _run_pool(todo, min(n_workers, len(todo)))
+            results = _run_pool(todo, min(n_workers, len(todo)), threads)
         columns = plan.columns
         try:
             with open(sweep_dir / TABLE_NAME, "a", newline="") as table:
