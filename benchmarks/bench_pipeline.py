@@ -6,9 +6,13 @@ Rows, all on pp_hold's scene, each for the python and the compiled backend
 (controller.backend; the compiled model drives the arms' actuators from the law plugin):
   raw mj_step          no callback, ctrl 0 (the python backend's model: plain motors)
   law                  PP law: the Python control callback / the compiled plugin in mj_step
-  law + monitor        + the energy monitor's evaluation of every post-step state
+  law + monitor        + the energy monitor's evaluation of every post-step state (compiled:
+                       its per-step quantities from the python scratch MjData, or "C monitor":
+                       from the dualarm.monitor sensor plugin inside the step)
   runner, no sinks     runner.run with logging off (its stepping loop only)
   full pipeline        runner.run with MCAP + Rerun (save) sinks (its stepping loop only)
+The runner rows on the compiled backend use the C monitor; "[compiled, py monitor]" rows
+run the compiled law with the Python reference monitor (runner.run compiled_monitor=False).
 "x raw" is us/step over raw mj_step's (median of per-round ratios, which a drifting machine
 load affects less than the medians); "raw/x" its inverse (the fraction of raw speed).
 The machines are shared and noisy: read the ratios, not the absolute numbers.
@@ -27,6 +31,7 @@ import mujoco
 from dualarm_sim.build import setup_run
 from dualarm_sim.controllers.execution import control_callback
 from dualarm_sim.monitor.energy_monitor import EnergyMonitor
+from dualarm_sim.monitor.in_step import InStepObserver
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.runner import run
 from dualarm_sim.scenario import load_scenario
@@ -61,7 +66,7 @@ def main() -> None:
 
         return go
 
-    def law(backend: str, monitored: bool):
+    def law(backend: str, monitored: bool, c_monitor: bool = False):
         def prepare():
             setup = setup_run(scenarios[backend])
             callback = setup.controller if backend == "python" else None
@@ -71,29 +76,36 @@ def main() -> None:
                 n_steps=args.steps, sampled=False,
             )  # fmt: skip
             model, data, step = setup.scene.model, setup.data, setup.stepper.step
+            feed = InStepObserver.attach(monitor) if c_monitor else None
+            observe = monitor.observe if feed is None else feed.observe
 
             def go() -> float:
                 with control_callback(callback):
                     t0 = time.perf_counter()
                     if monitored:
-                        monitor.observe(data, 0)
+                        observe(data, 0)
                     for k in range(args.steps):
                         step(model, data, k)
                         if monitored:
-                            monitor.observe(data, k + 1)
+                            observe(data, k + 1)
                             monitor.ready()
+                    if feed is not None:
+                        feed.finish(data, args.steps, diverged=False)
                     return time.perf_counter() - t0
 
             return go
 
         return prepare
 
-    def runner_loop(backend: str, sinks: bool):
+    def runner_loop(backend: str, sinks: bool, c_monitor: bool = True):
         def prepare():
             def go() -> float:  # runner.run's own wall time: its stepping loop only
                 with tempfile.TemporaryDirectory() as tmp:
                     recorder = (lambda s, d: make_recorder(s, d, rerun="save")) if sinks else None
-                    result = run(scenarios[backend], out_dir=Path(tmp), sinks=recorder)
+                    result = run(
+                        scenarios[backend], out_dir=Path(tmp), sinks=recorder,
+                        compiled_monitor=c_monitor,
+                    )  # fmt: skip
                     return result.summary["wall_time_s"]
 
             return go
@@ -103,8 +115,10 @@ def main() -> None:
     rows = [("raw mj_step", raw)]
     rows += [(f"law [{b}]", law(b, False)) for b in ("python", "compiled")]
     rows += [(f"law + monitor [{b}]", law(b, True)) for b in ("python", "compiled")]
+    rows += [("law + monitor [compiled, C monitor]", law("compiled", True, True))]
     for name, sinks in (("runner, no sinks", False), ("full pipeline (MCAP+Rerun)", True)):
         rows += [(f"{name} [{b}]", runner_loop(b, sinks)) for b in ("python", "compiled")]
+        rows += [(f"{name} [compiled, py monitor]", runner_loop("compiled", sinks, False))]
     # Rounds: every row once per round, so a change of the machine's load hits all rows alike.
     samples: dict[str, list[float]] = {name: [] for name, _ in rows}
     for _ in range(args.repeats):

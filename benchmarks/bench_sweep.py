@@ -17,6 +17,15 @@ Then a sweep of ``--points`` seeded random points over controller.kp and control
 stable region, so every run lasts the full duration), on ``--workers`` local processes (or
 a Dask scheduler). Target: sweep time <= 2 x single run x points / workers.
 The machines are shared and noisy: the load average is printed with the numbers.
+
+    python benchmarks/bench_sweep.py --whole-command [--points 64] [--duration 10]
+
+instead times the whole ``dualarm sweep`` command (start-up, per-point build, rollout or
+runner stepping, linearisation, table and maps) on a 8 x 8 kp x kv grid (or --points
+random ones), for each configuration below, against ``cores x raw mj_step`` throughput on
+pp_hold's model (the issue's target: >= 0.5): points x steps / sweep time over
+cores x (1 / raw mj_step time), and against the raw throughput of ``cores`` raw processes
+stepping at once (on a shared machine, what the cores actually give MuJoCo now).
 """
 
 from __future__ import annotations
@@ -59,8 +68,90 @@ def worker_start(repeats: int) -> tuple[float, float]:
     return bare, full
 
 
+def raw_step_s(scenario_name: str, duration: float, steps: int = 3000) -> float:
+    """Median seconds per raw mj_step (no law, ctrl 0) on the scenario's python-backend model."""
+    sc = load_scenario(scenario_name, [f"run.duration={duration}", "controller.backend=python"])
+    import mujoco
+
+    setup = setup_run(sc)
+
+    def go() -> None:
+        for _ in range(steps):
+            mujoco.mj_step(setup.scene.model, setup.data)
+
+    return median_time(go, 5) / steps
+
+
+RAW_CODE = """
+import sys, time, mujoco
+from dualarm_sim.build import setup_run
+from dualarm_sim.scenario import load_scenario
+s = setup_run(load_scenario(sys.argv[1], ["controller.backend=python"]))
+n = int(sys.argv[2])
+t0 = time.perf_counter()
+for _ in range(n):
+    mujoco.mj_step(s.scene.model, s.data)
+print(time.perf_counter() - t0)
+"""
+
+
+def raw_concurrent_rate(scenario_name: str, processes: int, steps: int = 20000) -> float:
+    """Total raw mj_step throughput [steps/s] of ``processes`` processes stepping at once
+    (what the cores give raw MuJoCo under the machine's current load)."""
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", RAW_CODE, scenario_name, str(steps)], stdout=subprocess.PIPE
+        )
+        for _ in range(processes)
+    ]
+    times = [float(p.communicate()[0]) for p in procs]
+    return sum(steps / t for t in times)
+
+
+def whole_command(args: argparse.Namespace) -> None:
+    cores = local_cores()
+    sets = ["--set", f"run.duration={args.duration}", "--set", "controller.backend=compiled"]
+    if args.points == 64:
+        grid = ["--grid", "controller.kp=600:1400:lin8", "--grid", "controller.kv=60:140:lin8"]
+    else:
+        grid = ["--grid", GRID[0], "--grid", GRID[1], "--samples", str(args.points)]
+    steps = round(args.duration / load_scenario(args.scenario).model.timestep)
+    configs = {
+        f"rollout, {cores} workers x 1 thread": ["--workers", str(cores), "--rollout-threads", "1"],
+        f"rollout, 1 worker x {cores} threads": ["--workers", "1", "--rollout-threads", str(cores)],
+        f"runner.run per point, {cores} workers": ["--rollout-threads", "0"],
+    }
+    print(
+        f"dualarm sweep {args.scenario}: {args.points} points x {args.duration:g} s "
+        f"({steps} steps each); {cores} cores; load average {os.getloadavg()[0]:.2f}"
+    )
+    raw = raw_step_s(args.scenario, args.duration)
+    ideal = cores / raw  # steps/s
+    print(f"raw mj_step {raw * 1e6:.1f} us/step: {cores} x raw = {ideal:.0f} steps/s")
+    concurrent = raw_concurrent_rate(args.scenario, cores)
+    print(f"raw mj_step on {cores} processes at once: {concurrent:.0f} steps/s in total")
+    for name, extra in configs.items():
+        if args.skip_runner and "runner" in name:
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [sys.executable, "-m", "dualarm_sim.cli", "sweep", args.scenario, *grid, *sets,
+                   *extra, "--out", str(Path(tmp) / "sweep"), "--quiet"]  # fmt: skip
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+            wall = time.perf_counter() - t0
+        rate = args.points * steps / wall
+        print(
+            f"{name:42s} {wall:8.2f} s  {args.points / wall:6.2f} points/s  {rate:9.0f} steps/s"
+            f"  ratio to {cores} x raw {rate / ideal:5.2f} (to concurrent raw "
+            f"{rate / concurrent:4.2f})"
+        )
+    print(f"load average after {os.getloadavg()[0]:.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--whole-command", action="store_true")
+    parser.add_argument("--skip-runner", action="store_true", help="--whole-command: rollout only")
     parser.add_argument("--points", type=int, default=200)
     parser.add_argument("--duration", type=float, default=5.0, help="run.duration [s]")
     parser.add_argument("--workers", type=int, default=2)
@@ -68,6 +159,9 @@ def main() -> None:
     parser.add_argument("--scheduler", help="Dask scheduler address (default: local pool)")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    if args.whole_command:
+        whole_command(args)
+        return
     sets = (f"run.duration={args.duration}",)
     scenario = load_scenario(args.scenario, sets)
     steps = round(args.duration / scenario.model.timestep)
