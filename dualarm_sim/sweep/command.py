@@ -139,6 +139,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"{result.n_done}/{result.n_points} points in the table ({result.n_new} run now, "
         f"{result.wall_time_s:.1f} s); verdicts: {verdicts}"
     )
+    if result.n_new and result.wall_time_s > 0:
+        out.print(
+            f"throughput: {result.n_new / result.wall_time_s:.2f} points/s, "
+            f"{result.physics_steps / result.wall_time_s:.0f} physics steps/s (whole sweep)"
+        )
     out.print(f"table: {result.table}")
     for note in result.notes:
         out.print(f"note: {note}")

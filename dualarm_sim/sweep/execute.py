@@ -587,6 +587,7 @@ class SweepResult:
     interrupted: bool
     counts: dict[str, int] = field(default_factory=dict)
     wall_time_s: float = 0.0
+    physics_steps: int = 0  # steps run by this call's points (completed or up to divergence)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -632,7 +633,8 @@ def run_sweep(
     todo = [(p, s) for p, s in zip(plan.points, plan.scenarios, strict=True) if p.id not in done]
     if max_points is not None:
         todo = todo[: max(max_points, 0)]
-    n_new, interrupted = 0, False
+    n_new, n_steps, interrupted = 0, 0, False
+    scenario_of = {p.id: s for p, s in todo}
     if todo:
         threads = rollout_threads
         if threads is None:
@@ -659,6 +661,7 @@ def run_sweep(
                     table.flush()
                     done[point.id] = {c: _cell(row[c]) for c in columns}
                     n_new += 1
+                    n_steps += _steps_run(scenario_of[point.id], result)
                     if on_row is not None:
                         on_row(row, len(done), len(plan.points))
         except KeyboardInterrupt:
@@ -673,11 +676,22 @@ def run_sweep(
         n_points=len(plan.points),
         n_done=len(done),
         n_new=n_new,
+        physics_steps=n_steps,
         interrupted=interrupted,
         counts=dict(sorted(counts.items())),
         wall_time_s=time.perf_counter() - t0,
         notes=notes,
     )
+
+
+def _steps_run(scenario: Scenario, row: dict[str, Any]) -> int:
+    """Physics steps a finished point ran (to its divergence, if it diverged; 0 if refused)."""
+    h = scenario.model.timestep
+    if row["status"] == "completed":
+        return round(scenario.run.duration / h)
+    if row["status"] == "diverged" and row["diverged_at_s"] is not None:
+        return round(float(row["diverged_at_s"]) / h)
+    return 0
 
 
 def _sort_table(sweep_dir: Path, plan: SweepPlan, done: dict[int, dict]) -> None:
