@@ -87,23 +87,26 @@ def test_compiled_monitor_on_implicitfast(tmp_path: Path) -> None:
     _assert_same(a, b)
 
 
-def _monitor_payloads(path: Path) -> list[tuple[int, bytes]]:
+def _messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """Every message of the MCAP, by topic: (log time [ns], raw payload bytes)."""
+    out: dict[str, list[tuple[int, bytes]]] = {}
     with open(path, "rb") as f:
-        return [
-            (message.log_time, bytes(message.data))
-            for _, channel, message in make_reader(f).iter_messages(topics=["/monitor"])
-        ]
+        for _, channel, message in make_reader(f).iter_messages():
+            out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
+    return out
 
 
-def test_mcap_monitor_payloads_are_byte_identical(tmp_path: Path) -> None:
+def test_mcap_payloads_are_byte_identical(tmp_path: Path) -> None:
+    """/monitor (and /control, /tf, /scene) payloads: the same bytes on both paths."""
     a, b = _pair(
         tmp_path,
         "sampled_delay",
         "run.duration=0.1",
         sinks=lambda setup, d: make_recorder(setup, d, rerun="off", mcap=True),
     )
-    pa, pb = _monitor_payloads(a.run_dir / "run.mcap"), _monitor_payloads(b.run_dir / "run.mcap")
-    assert len(pa) == a.monitor.n_observed and pa == pb
+    ma, mb = _messages(a.run_dir / "run.mcap"), _messages(b.run_dir / "run.mcap")
+    assert len(ma["/monitor"]) == a.monitor.n_observed and len(ma["/tf"]) > 1
+    assert ma == mb
 
 
 def test_divergence_and_interrupt_observe_the_same_states(tmp_path: Path) -> None:
