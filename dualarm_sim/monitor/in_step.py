@@ -6,7 +6,9 @@ the main data's derived quantities, sensordata included, describe the state the 
 from (MUJOCO_NOTES; RK4's later stages skip sensors), so the row read after step k is state
 k's: the monitor runs one state behind the physics, and the last state (never the start of a
 step) is evaluated once more on a scratch MjData with mj_fwdPosition, mj_fwdVelocity and
-mj_sensorVel, exactly the quantities the Python path computes for every state.
+mj_sensorVel, exactly the quantities the Python path computes for every state. Per step the
+observer only copies the row into a buffer, handed to `EnergyMonitor.observe_rows`
+BUFFER_ROWS at a time (the monitor emits whole blocks anyway).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import numpy as np
 
 from dualarm_sim.monitor.energy_monitor import EnergyMonitor
 from dualarm_sim.native.monitor_mjcf import SensorLayout
+
+BUFFER_ROWS = 500  # rows handed to the monitor at once (any size: observe_rows splits blocks)
 
 
 class InStepObserver:
@@ -30,20 +34,41 @@ class InStepObserver:
         self.model = monitor.model
         self.scratch = mujoco.MjData(self.model)
         self._rows = slice(layout.adr, layout.adr + layout.dim)
+        # Rows are buffered and handed over a monitor block at a time (one copy per step).
+        self._buffer = np.zeros((BUFFER_ROWS, layout.dim))
+        self._n = 0  # rows in the buffer
+        self._k0 = monitor.n_observed  # state index of the buffer's first row
 
     @staticmethod
     def attach(monitor: EnergyMonitor) -> InStepObserver | None:
         layout = SensorLayout.of(monitor.model)
         return None if layout is None else InStepObserver(monitor, layout)
 
+    @property
+    def n_observed(self) -> int:
+        """States captured so far (handed to the monitor or buffered)."""
+        return self._k0 + self._n
+
     def observe(self, data: mujoco.MjData, k: int) -> None:
         """After step k - 1 (k >= 1): sensordata holds state k - 1; state 0 waits for step 0."""
-        if k >= 1 and self.monitor.n_observed == k - 1:
-            self.monitor.observe_rows(data.sensordata[None, self._rows], k - 1, self.layout)
+        if k >= 1 and self.n_observed == k - 1:
+            self._buffer[self._n] = data.sensordata[self._rows]
+            self._n += 1
+            if self._n == len(self._buffer):
+                self._flush()
+
+    def _flush(self) -> None:
+        # rows the monitor already holds (a Ctrl-C may have cut a hand-over short)
+        taken = self.monitor.n_observed - self._k0
+        if self._n > taken:
+            self.monitor.observe_rows(self._buffer[taken : self._n], self._k0 + taken, self.layout)
+        self._k0 += self._n
+        self._n = 0
 
     def finish(self, data: mujoco.MjData, steps: int, diverged: bool) -> None:
         """End of run after ``steps`` steps: the pre-step state of the last step if the loop
         left it out, then (unless the last step diverged) the final state."""
+        self._flush()
         if steps >= 1 and self.monitor.n_observed == steps - 1:
             self.monitor.observe_rows(data.sensordata[None, self._rows], steps - 1, self.layout)
         if not diverged and self.monitor.n_observed == steps:
