@@ -295,6 +295,18 @@ def pool_worker_init() -> None:
     watchdog.start()
 
 
+def _add_linearization(row: dict[str, Any], scenario: Scenario, errors: list[str]) -> None:
+    """The point's spectral radius and linearised verdict into ``row`` (or why not)."""
+    try:
+        linearize = _linearizer()
+        if linearize is not None:
+            lin = linearize(scenario)
+            row["spectral_radius"] = float(lin.spectral_radius)
+            row["linearized_verdict"] = str(lin.verdict)
+    except Exception as err:
+        errors.append("linearize: " + _one_line(err))
+
+
 def run_point(scenario: Scenario) -> dict[str, Any]:
     """Run one point and return its `RESULT_COLUMNS` (None where a value is unknown).
 
@@ -322,14 +334,7 @@ def run_point(scenario: Scenario) -> dict[str, Any]:
             else:
                 row.update({key: summary.get(key) for key in SUMMARY_COLUMNS})
         if row["status"] not in (ERROR, FAILED):
-            try:
-                linearize = _linearizer()
-                if linearize is not None:
-                    lin = linearize(scenario)
-                    row["spectral_radius"] = float(lin.spectral_radius)
-                    row["linearized_verdict"] = str(lin.verdict)
-            except Exception as err:
-                errors.append("linearize: " + _one_line(err))
+            _add_linearization(row, scenario, errors)
         row["wall_time_s"] = time.perf_counter() - t0
     row["error"] = "; ".join(errors) or None
     return row
@@ -452,23 +457,16 @@ Results = Iterator[tuple[Point, dict[str, Any]]]
 
 
 def _run_inline(tasks: list[Task], threads: int = 0) -> Results:
+    from dualarm_sim.sweep.rollout import groups
+
     worker_init()
     if threads:
-        for group in _groups(tasks, threads, 1):
+        for group in groups(tasks, threads, 1):
             rows = _run_group([s for _, s in group], threads)
             yield from zip([p for p, _ in group], rows, strict=True)
         return
     for point, scenario in tasks:
         yield point, run_point(scenario)
-
-
-POINTS_PER_THREAD = 2  # points per rollout thread in one group (memory: see sweep/rollout.py)
-
-
-def _groups(tasks: list[Task], threads: int, workers: int) -> list[list[Task]]:
-    """Tasks in groups of POINTS_PER_THREAD x threads, at least one group per worker."""
-    size = max(1, min(POINTS_PER_THREAD * threads, -(-len(tasks) // max(workers, 1))))
-    return [tasks[i : i + size] for i in range(0, len(tasks), size)]
 
 
 def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]]:
@@ -495,14 +493,7 @@ def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, An
     for i, summary in zip(setups, summaries, strict=True):
         rows[i].update({key: summary.get(key) for key in SUMMARY_COLUMNS})
         t1 = time.perf_counter()
-        try:
-            linearize = _linearizer()
-            if linearize is not None:
-                lin = linearize(scenarios[i])
-                rows[i]["spectral_radius"] = float(lin.spectral_radius)
-                rows[i]["linearized_verdict"] = str(lin.verdict)
-        except Exception as err:
-            errors[i].append("linearize: " + _one_line(err))
+        _add_linearization(rows[i], scenarios[i], errors[i])
         rows[i]["wall_time_s"] = build + summary["wall_time_s"] + time.perf_counter() - t1
     for row, why in zip(rows, errors, strict=True):
         row["error"] = "; ".join(why) or None
@@ -515,6 +506,8 @@ def _run_pool(tasks: list[Task], workers: int, threads: int = 0) -> Results:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
+    from dualarm_sim.sweep.rollout import groups
+
     pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
@@ -523,8 +516,8 @@ def _run_pool(tasks: list[Task], workers: int, threads: int = 0) -> Results:
     futures: dict[Any, Any] = {}
     try:
         if threads:  # groups of points, each one rollout on `threads` threads
-            groups = _groups(tasks, threads, workers)
-            futures = {pool.submit(_run_group, [s for _, s in g], threads): g for g in groups}
+            batches = groups(tasks, threads, workers)
+            futures = {pool.submit(_run_group, [s for _, s in g], threads): g for g in batches}
             for future in as_completed(futures):
                 yield from zip([p for p, _ in futures[future]], future.result(), strict=True)
             return

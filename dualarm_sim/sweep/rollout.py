@@ -24,7 +24,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import mujoco
 import numpy as np
@@ -40,6 +40,14 @@ from dualarm_sim.runner import QVEL_RUNAWAY, _summary, divergence, run
 from dualarm_sim.scenario import Scenario
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+POINTS_PER_THREAD = 2  # points per rollout thread in one group (memory: module docstring)
+T = TypeVar("T")
+
+
+def groups(items: list[T], threads: int, workers: int) -> list[list[T]]:
+    """Items in groups of POINTS_PER_THREAD x threads, at least one group per worker."""
+    size = max(1, min(POINTS_PER_THREAD * threads, -(-len(items) // max(workers, 1))))
+    return [items[i : i + size] for i in range(0, len(items), size)]
 
 
 def can_roll_out(setup: RunSetup) -> bool:
