@@ -314,6 +314,7 @@ def test_cli_sweep_writes_table_json_and_maps(
         (["--grid", "model.ks=1:2"], "--grid model.ks=1:2: a range must be"),
         (["--grid", "model.ks=1:2:lin2", "--map", "model.kr,model.ks"], "--map model.kr,model.ks"),
         (["--grid", "model.ks=1:2:lin2", "--set", "model.kr=-1"], "model.kr: must be a number"),
+        (["--grid", "model.ks=1:2:lin2", "--rollout-threads", "-1"], "--rollout-threads: must"),
     ],
 )
 def test_cli_refuses_bad_input_in_one_line_before_running(

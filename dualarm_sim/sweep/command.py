@@ -81,6 +81,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ScenarioError("--seed", "--seed: only with --samples N")
     if args.workers is not None and args.workers < 0:
         raise ScenarioError("--workers", f"--workers: must be >= 0, got {args.workers}")
+    if args.rollout_threads is not None and args.rollout_threads < 0:
+        why = f"--rollout-threads: must be >= 0, got {args.rollout_threads}"
+        raise ScenarioError("--rollout-threads", why)
     if args.max_points is not None and args.max_points < 1:
         raise ScenarioError("--max-points", f"--max-points: must be >= 1, got {args.max_points}")
     if args.map_reduce not in REDUCTIONS:  # argparse checks too; kept for API callers

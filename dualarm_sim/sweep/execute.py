@@ -619,6 +619,9 @@ def run_sweep(
     n_workers = local_cores() if workers is None else workers
     if n_workers < 0:
         raise ScenarioError("--workers", f"--workers: must be >= 0, got {n_workers}")
+    if rollout_threads is not None and rollout_threads < 0:
+        why = f"--rollout-threads: must be >= 0, got {rollout_threads}"
+        raise ScenarioError("--rollout-threads", why)
     notes: list[str] = []
     sweep_dir, done = open_sweep_dir(plan, out_dir, notes)
     if on_start is not None:
@@ -632,10 +635,6 @@ def run_sweep(
         threads = rollout_threads
         if threads is None:
             threads = max(1, local_cores() // max(n_workers, 1))
-        if threads < 0:
-            raise ScenarioError(
-                "--rollout-threads", f"--rollout-threads: must be >= 0, got {threads}"
-            )
         if scheduler:
             results = _run_dask(todo, scheduler, max(n_workers, 1))
         elif n_workers == 0:
