@@ -2,7 +2,7 @@
 
     dualarm sweep SCENARIO --grid KEY=LO:HI:logN|KEY=LO:HI:linN|KEY=V1,V2,... [--grid ...]
                   [--set key.path=value ...] [--samples N [--seed S]] [--out DIR]
-                  [--workers N] [--scheduler ADDRESS|local] [--max-points K]
+                  [--workers N] [--rollout-threads T] [--scheduler ADDRESS|local] [--max-points K]
                   [--map X,Y ...] [--map-reduce worst|first] [--no-maps] [--quiet]
 
 Exit status: 0 when the points asked for ran (``--max-points`` may leave some for later),
