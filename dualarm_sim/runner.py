@@ -25,6 +25,7 @@ import dualarm_sim.paths as paths
 from dualarm_sim.build import RunSetup, sensor_params, setup_run
 from dualarm_sim.controllers.execution import SampledStepper, control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor, MonitorSeries
+from dualarm_sim.monitor.in_step import InStepObserver
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.monitor.preconditions import Sampling
 from dualarm_sim.monitor.tracking import tracking_figures
@@ -145,6 +146,7 @@ def run(
     sinks: Callable[[RunSetup, Path | None], Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
     write_files: bool = True,
+    compiled_monitor: bool = True,
 ) -> RunResult:
     """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
 
@@ -152,6 +154,8 @@ def run(
     ``append_pose``, ``close``) or None; ``progress(step, n_steps)`` is called every 100 steps.
     ``write_files=False``: no run directory (``run_dir`` is None, ``out_dir`` must be None),
     nothing is written but what ``sinks`` write; the result is in memory.
+    ``compiled_monitor``: feed the monitor from the monitor sensor plugin when the model has
+    one (compiled backend; monitor/in_step.py); False = the Python reference path.
     Raises ScenarioError before anything is written if the scenario cannot run or ``out_dir``
     already holds a run, is a file or lies under one.
     """
@@ -183,11 +187,24 @@ def run(
     # Sampled mode: the wrench each held output was computed from, per state (NaN: none yet).
     seen = np.full((setup.n_steps + 1, 6), np.nan) if sampled else None
 
+    # The monitor sensor's rows carry no constraint force; a friction loss is a constraint at
+    # every state, so such models are observed on the Python path (joint limits are handled
+    # per state, EnergyMonitor._rows_constraints).
+    feed = (
+        InStepObserver.attach(monitor)
+        if compiled_monitor and not model.dof_frictionloss.any()
+        else None
+    )
+
     def observe(k: int) -> None:
-        monitor.observe(data, k)
+        if feed is None:
+            monitor.observe(data, k)
+        else:
+            feed.observe(data, k)
         if recorder is not None and recorder.pose_due(round(k * h * 1e9)):
             # the monitor's scratch data holds the kinematics of state k
-            recorder.append_pose(round(k * h * 1e9), _body_poses(monitor.scratch))
+            scratch = monitor.scratch if feed is None else feed.kinematics(data)
+            recorder.append_pose(round(k * h * 1e9), _body_poses(scratch))
 
     def emit() -> None:
         rows = monitor.ready()
@@ -232,6 +249,8 @@ def run(
         status = "interrupted"
         wall = time.perf_counter() - t0
     finally:
+        if feed is not None:
+            feed.finish(data, steps, diverged=status == "diverged")
         if seen is not None and steps:
             seen[steps] = seen[steps - 1]  # the last state still holds the last sample
         monitor.finish()
@@ -239,23 +258,44 @@ def run(
         if recorder is not None:
             recorder.close(status)
     series = monitor.series()
-    verdict = decide(
-        series,
-        form=form,
-        scene=scene,
-        final_setpoint=setup.controller.references.setpoint_at(steps * h),
-        q_final=data.qpos.copy(),
-        q_home=scene.q_home,
-        integrator=scenario.model.integrator,
-        diverged=status == "diverged",
-        sampling=_sampling(setup),
+    verdict, summary = conclude(
+        setup, monitor, form, status, reason, diverged_at, steps, wall, data.qpos.copy(), seen
     )
-    summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall, seen)
     if run_dir is not None:
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if progress is not None:
         progress(steps, setup.n_steps)
     return RunResult(summary, run_dir, monitor, setup, series, verdict)
+
+
+def conclude(
+    setup: RunSetup,
+    monitor: EnergyMonitor,
+    form: LyapunovForm,
+    status: str,
+    reason: str | None,
+    diverged_at: float | None,
+    steps: int,
+    wall: float,
+    q_final: np.ndarray,
+    seen: np.ndarray | None = None,
+) -> tuple[Verdict, dict[str, Any]]:
+    """The verdict and the summary of a finished run (the monitor finished and read), from
+    the runner or from a rolled-out sweep point (sweep/rollout.py): one definition of both."""
+    scene, h = setup.scene, float(setup.scene.model.opt.timestep)
+    verdict = decide(
+        monitor.series(),
+        form=form,
+        scene=scene,
+        final_setpoint=setup.controller.references.setpoint_at(steps * h),
+        q_final=q_final,
+        q_home=scene.q_home,
+        integrator=setup.scenario.model.integrator,
+        diverged=status == "diverged",
+        sampling=_sampling(setup),
+    )
+    summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall, seen)
+    return verdict, summary
 
 
 def check_run_dir(run_dir: Path) -> None:

@@ -85,3 +85,25 @@ def test_no_constraint_no_cost(tmp_path: Path, name: str) -> None:
     result = run(load_scenario(name, ["run.duration=0.1"]), out_dir=tmp_path / "run")
     assert np.all(result.monitor.n_constraints == 0)
     assert np.all(result.monitor.series().fields["P_constraint"] == 0.0)
+
+
+def test_compiled_monitor_books_a_joint_limit_like_the_python_monitor(tmp_path: Path) -> None:
+    """The monitor sensor's rows carry no constraint force: states with a joint at its limit
+    are evaluated from the rows like `observe` evaluates them (EnergyMonitor._rows_constraints).
+    Tolerance: none, equality of every monitor field (the same numbers through the same code)."""
+    text = (MODELS_DIR / "ur5e.xml").read_text()
+    old = '<joint name="wrist_3" class="size1"/>'
+    arm = tmp_path / "limited.xml"
+    arm.write_text(text.replace(old, '<joint name="wrist_3" class="size1" range="1.45 1.6"/>'))
+    scenario = load_scenario(
+        "pp_hold",
+        [f"model.follower_arm={arm}", "run.duration=0.3", "initial.follower_qvel=[0,0,0,0,0,4]"],
+    )
+    a = run(scenario, out_dir=tmp_path / "c", compiled_monitor=True)
+    b = run(scenario, out_dir=tmp_path / "p", compiled_monitor=False)
+    assert a.setup.backend == "compiled"
+    fa, fb = a.monitor.series().fields, b.monitor.series().fields
+    assert np.any(fa["P_constraint"] != 0.0)
+    for name in fb:
+        np.testing.assert_array_equal(fa[name], fb[name], err_msg=name)
+    np.testing.assert_array_equal(a.monitor.n_constraints, b.monitor.n_constraints)

@@ -67,6 +67,7 @@ from dualarm_sim.monitor.lyapunov import (
     spring_energy,
 )
 from dualarm_sim.native.backend import actuation_scratch
+from dualarm_sim.native.monitor_mjcf import SensorLayout
 from dualarm_sim.scene import Scene
 
 MONITOR_FIELDS: tuple[tuple[str, int], ...] = (
@@ -197,6 +198,7 @@ class EnergyMonitor:
         self._finished = False
         self._previous_ctrl = np.zeros(nv)
         self._act = np.concatenate([scene.leader.actuator_ids, scene.follower.actuator_ids])
+        self._limited = np.flatnonzero(m.jnt_limited)  # joints whose limit can engage
         self._dof_adr = np.concatenate([scene.leader.dof_adr, scene.follower.dof_adr])
         w1, w2 = form.kinetic_weights
         self._w_dof = np.zeros(nv)
@@ -269,6 +271,88 @@ class EnergyMonitor:
         mujoco.mj_fwdAcceleration(m, s)
         mujoco.mj_fwdConstraint(m, s)
         self._qfrc_con[b] = s.qfrc_constraint
+
+    def observe_rows(
+        self, rows: np.ndarray, k: int, layout: SensorLayout, data: mujoco.MjData | None = None
+    ) -> None:
+        """Capture states k .. k + len(rows) - 1 from monitor-sensor rows (n, layout.dim).
+
+        The compiled path of `observe` (monitor/in_step.py): the rows hold what `observe` reads
+        from its scratch MjData, computed in C inside the step (native/src/monitor_plugin.c),
+        so the per-block arithmetic below is the same code on the same numbers. ``data``: the
+        live data (its plugin state gives the actuation at a state with an active constraint;
+        None: the scratch data's own, i.e. the law's setpoint written there, continuous mode).
+        """
+        if k != self._observed:
+            raise ValueError(
+                f"states must be observed in order: expected {self._observed}, got {k}"
+            )
+        f, nv, done = layout.fields, self.model.nv, 0
+        while done < len(rows):
+            b = k + done - self._block_start
+            c = min(len(rows) - done, self._block - b)
+            r, ks = rows[done : done + c], slice(k + done, k + done + c)
+            self.qpos[ks] = r[:, f["qpos"]]
+            self.qvel[ks] = r[:, f["qvel"]]
+            self.p[ks] = r[:, f["p"]].reshape(c, 2, 3)
+            self.R[ks] = r[:, f["R"]].reshape(c, 2, 3, 3)
+            self.p_G[ks] = r[:, f["p_G"]]
+            self.R_G[ks] = r[:, f["R_G"]].reshape(c, 3, 3)
+            self._J[b : b + c] = r[:, f["J"]].reshape(c, 2, 6, nv)
+            self._Mqd[b : b + c] = r[:, f["Mqd"]]
+            self._gravcomp[b : b + c] = r[:, f["gravcomp"]]
+            self._energy[b : b + c] = r[:, f["energy"]]
+            self._xipos[b : b + c] = r[:, f["xipos"]].reshape(c, -1, 3)
+            if self.sampled:
+                ctrl = self._ctrl[b : b + c]
+                ctrl[:, self._dof_adr] = r[:, f["actuator_force"]][:, self._act]
+                for i in range(c):  # as observe: state 0 gets step 0's torque
+                    j = k + done + i
+                    if j == 1:
+                        self._ctrl[b + i - 1] = ctrl[i]
+                    elif j > 1:
+                        changed = np.any(ctrl[i] != self._previous_ctrl)
+                        self.hold[j] = self.hold[j - 1] + int(changed)
+                    self._previous_ctrl = ctrl[i].copy()
+            self._rows_constraints(r, f, k + done, b, data)
+            t = np.arange(ks.start, ks.stop) * self.h
+            if len(self.references.times) == 1:
+                self.segment[ks] = 0
+            else:  # References.index_at, vectorised
+                times = np.asarray(self.references.times, dtype=float)
+                self.segment[ks] = np.searchsorted(times, t + 1e-9, side="right") - 1
+            done += c
+            self._observed = k + done
+            if b + c == self._block:
+                self._process()
+
+    def _rows_constraints(
+        self, r: np.ndarray, f: dict[str, slice], k0: int, b0: int, data: mujoco.MjData | None
+    ) -> None:
+        """Constraint rows of states k0.. from sensor rows ``r``: contact is off in every scene
+        (models/scene.xml), so a constraint is a friction loss (the runner keeps models with
+        friction on the Python path) or a limited joint at its limit; only states with a joint
+        at its limit are evaluated like `observe` does (fwdPosition on the scratch data for
+        nefc, then `_constraint_force`), the rest have none."""
+        m, s = self.model, self.scratch
+        n = len(r)
+        self._qfrc_con[b0 : b0 + n] = 0.0
+        self.n_constraints[k0 : k0 + n] = 0
+        lim = self._limited
+        if not lim.size:
+            return
+        q = r[:, f["qpos"]][:, m.jnt_qposadr[lim]]
+        lo, hi = m.jnt_range[lim, 0], m.jnt_range[lim, 1]
+        margin = m.jnt_margin[lim]
+        near = np.any((q - lo < margin) | (hi - q < margin), axis=1)
+        for i in np.flatnonzero(near):
+            s.qpos[:] = r[i, f["qpos"]]
+            s.qvel[:] = r[i, f["qvel"]]
+            mujoco.mj_fwdPosition(m, s)
+            mujoco.mj_fwdVelocity(m, s)
+            self.n_constraints[k0 + i] = s.nefc
+            if s.nefc:
+                self._constraint_force(s if data is None else data, k0 + int(i), b0 + int(i))
 
     # -- per block: everything else, vectorised ---------------------------------------------
     def _process(self) -> None:

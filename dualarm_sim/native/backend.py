@@ -34,6 +34,7 @@ from dualarm_sim.native.mjcf import (
     law_config,
     with_law_plugin,
 )
+from dualarm_sim.native.monitor_mjcf import with_monitor_sensor
 from dualarm_sim.scene import Scene
 
 BACKENDS = ("auto", "compiled", "python")
@@ -130,7 +131,8 @@ def compiled_scene(
         sensor=sensor,
         external_follower=external_follower,
     )
-    xml = with_law_plugin(scene.xml, config, names)
+    # the monitor's per-step quantities come from a sensor plugin beside the law (in_step.py)
+    xml = with_monitor_sensor(with_law_plugin(scene.xml, config, names), sites)
     model = compile_model(xml)
     for arm in scene.arms:  # same elements in the same order: every handle still holds
         for i in arm.actuator_ids:

@@ -2,7 +2,7 @@
 
     dualarm sweep SCENARIO --grid KEY=LO:HI:logN|KEY=LO:HI:linN|KEY=V1,V2,... [--grid ...]
                   [--set key.path=value ...] [--samples N [--seed S]] [--out DIR]
-                  [--workers N] [--scheduler ADDRESS|local] [--max-points K]
+                  [--workers N] [--rollout-threads T] [--scheduler ADDRESS|local] [--max-points K]
                   [--map X,Y ...] [--map-reduce worst|first] [--no-maps] [--quiet]
 
 Exit status: 0 when the points asked for ran (``--max-points`` may leave some for later),
@@ -96,6 +96,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ScenarioError("--seed", "--seed: only with --samples N")
     if args.workers is not None and args.workers < 0:
         raise ScenarioError("--workers", f"--workers: must be >= 0, got {args.workers}")
+    if args.rollout_threads is not None and args.rollout_threads < 0:
+        why = f"--rollout-threads: must be >= 0, got {args.rollout_threads}"
+        raise ScenarioError("--rollout-threads", why)
     if args.max_points is not None and args.max_points < 1:
         raise ScenarioError("--max-points", f"--max-points: must be >= 1, got {args.max_points}")
     if args.map_reduce not in REDUCTIONS:  # argparse checks too; kept for API callers
@@ -145,6 +148,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             workers=workers,
             scheduler=args.scheduler,
             max_points=args.max_points,
+            rollout_threads=args.rollout_threads,
             on_start=on_start,
             on_row=on_row,
         )
@@ -153,6 +157,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"{result.n_done}/{result.n_points} points in the table ({result.n_new} run now, "
         f"{result.wall_time_s:.1f} s); verdicts: {verdicts}"
     )
+    if result.n_new and result.wall_time_s > 0:
+        out.print(
+            f"throughput: {result.n_new / result.wall_time_s:.2f} points/s, "
+            f"{result.physics_steps / result.wall_time_s:.0f} physics steps/s (whole sweep)"
+        )
     out.print(f"table: {result.table}")
     for note in result.notes:
         out.print(f"note: {note}")
@@ -217,6 +226,11 @@ def add_sweep_parser(sub: Any) -> argparse.ArgumentParser:
         "of --workers processes",
     )  # fmt: skip
     p.add_argument("--max-points", type=int, metavar="K", help="stop after K new points")
+    p.add_argument(
+        "--rollout-threads", type=int, metavar="T",
+        help="step compiled-backend points in groups with mujoco.rollout on T threads per "
+        "worker (default: cores / workers; 0 = one runner.run per point)",
+    )  # fmt: skip
     p.add_argument(
         "--map", action="append", default=[], metavar="X,Y",
         help="draw a stability map over two swept keys (repeatable; default: the first two)",

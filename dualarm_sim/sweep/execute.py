@@ -295,6 +295,18 @@ def pool_worker_init() -> None:
     watchdog.start()
 
 
+def _add_linearization(row: dict[str, Any], scenario: Scenario, errors: list[str]) -> None:
+    """The point's spectral radius and linearised verdict into ``row`` (or why not)."""
+    try:
+        linearize = _linearizer()
+        if linearize is not None:
+            lin = linearize(scenario)
+            row["spectral_radius"] = float(lin.spectral_radius)
+            row["linearized_verdict"] = str(lin.verdict)
+    except Exception as err:
+        errors.append("linearize: " + _one_line(err))
+
+
 def run_point(scenario: Scenario) -> dict[str, Any]:
     """Run one point and return its `RESULT_COLUMNS` (None where a value is unknown).
 
@@ -321,14 +333,7 @@ def run_point(scenario: Scenario) -> dict[str, Any]:
         else:
             row.update({key: summary.get(key) for key in SUMMARY_COLUMNS})
         if row["status"] not in (ERROR, FAILED):
-            try:
-                linearize = _linearizer()
-                if linearize is not None:
-                    lin = linearize(scenario)
-                    row["spectral_radius"] = float(lin.spectral_radius)
-                    row["linearized_verdict"] = str(lin.verdict)
-            except Exception as err:
-                errors.append("linearize: " + _one_line(err))
+            _add_linearization(row, scenario, errors)
         row["wall_time_s"] = time.perf_counter() - t0
     row["error"] = "; ".join(errors) or None
     return row
@@ -451,23 +456,71 @@ Task = tuple[Point, Scenario]
 Results = Generator[tuple[Point, dict[str, Any]], None, None]
 
 
-def _run_inline(tasks: list[Task]) -> Results:
+def _run_inline(tasks: list[Task], threads: int = 0) -> Results:
+    from dualarm_sim.sweep.rollout import groups
+
     worker_init()
+    if threads:
+        for group in groups(tasks, threads, 1):
+            rows = _run_group([s for _, s in group], threads)
+            yield from zip([p for p, _ in group], rows, strict=True)
+        return
     for point, scenario in tasks:
         yield point, run_point(scenario)
 
 
-def _run_pool(tasks: list[Task], workers: int) -> Results:
+def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]]:
+    """`run_point`'s rows for a group of points, their physics as one rollout
+    on ``nthread`` threads: the same columns and error handling, point by point."""
+    from dualarm_sim.build import setup_run
+    from dualarm_sim.sweep.rollout import roll_out_setups
+
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = [dict.fromkeys(RESULT_COLUMNS) for _ in scenarios]
+    errors: list[list[str]] = [[] for _ in scenarios]
+    setups: dict[int, Any] = {}
+    for i, scenario in enumerate(scenarios):
+        try:
+            setups[i] = setup_run(scenario)
+        except ScenarioError as err:  # the build refuses this point: a result
+            rows[i].update(verdict=ERROR, status=ERROR)
+            errors[i].append(_one_line(err))
+    build = (time.perf_counter() - t0) / len(scenarios)
+    try:
+        summaries = roll_out_setups(list(setups.values()), nthread)
+    except Exception:  # a bug or a crash: each point once more on its own, to be seen
+        return [run_point(s) for s in scenarios]
+    for i, summary in zip(setups, summaries, strict=True):
+        rows[i].update({key: summary.get(key) for key in SUMMARY_COLUMNS})
+        t1 = time.perf_counter()
+        _add_linearization(rows[i], scenarios[i], errors[i])
+        rows[i]["wall_time_s"] = build + summary["wall_time_s"] + time.perf_counter() - t1
+    for row, why in zip(rows, errors, strict=True):
+        row["error"] = "; ".join(why) or None
+        if row["wall_time_s"] is None:
+            row["wall_time_s"] = build
+    return rows
+
+
+def _run_pool(tasks: list[Task], workers: int, threads: int = 0) -> Results:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from dualarm_sim.sweep.rollout import groups
 
     pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=pool_worker_init,
     )
-    futures = {}
+    futures: dict[Any, Any] = {}
     try:
+        if threads:  # groups of points, each one rollout on `threads` threads
+            batches = groups(tasks, threads, workers)
+            futures = {pool.submit(_run_group, [s for _, s in g], threads): g for g in batches}
+            for future in as_completed(futures):
+                yield from zip([p for p, _ in futures[future]], future.result(), strict=True)
+            return
         futures = {pool.submit(run_point, scenario): point for point, scenario in tasks}
         for future in as_completed(futures):
             yield futures[future], future.result()
@@ -527,6 +580,7 @@ class SweepResult:
     interrupted: bool
     counts: dict[str, int] = field(default_factory=dict)
     wall_time_s: float = 0.0
+    physics_steps: int = 0  # steps run by this call's points (completed or up to divergence)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -545,6 +599,7 @@ def run_sweep(
     workers: int | None = None,
     scheduler: str | None = None,
     max_points: int | None = None,
+    rollout_threads: int | None = None,
     on_start: Callable[[Path, int, int], None] | None = None,
     on_row: Callable[[dict[str, Any], int, int], None] | None = None,
 ) -> SweepResult:
@@ -552,15 +607,21 @@ def run_sweep(
 
     ``workers``: local processes (default: every usable core; 0 = this process); with
     ``scheduler`` (a Dask scheduler address, or "local") the points go to that cluster.
-    ``max_points``: stop after that many new points (the rest stay missing: a way to split
-    a sweep, and the tests' interruption). ``on_start(sweep_dir, n_done, n_points)`` once
-    the directory is open; ``on_row(row, n_done, n_points)`` after each point. Ctrl-C stops
-    the sweep with ``interrupted`` set; the table then holds every finished point.
+    ``rollout_threads``: local points are stepped in groups by `mujoco.rollout` on this many
+    threads per worker (sweep/rollout.py; default: the cores per worker; 0 = one
+    `runner.run` per point). ``max_points``: stop after that many new points (the rest stay
+    missing: a way to split a sweep, and the tests' interruption).
+    ``on_start(sweep_dir, n_done, n_points)`` once the directory is open;
+    ``on_row(row, n_done, n_points)`` after each point. Ctrl-C stops the sweep with
+    ``interrupted`` set; the table then holds every finished point.
     """
     t0 = time.perf_counter()
     n_workers = local_cores() if workers is None else workers
     if n_workers < 0:
         raise ScenarioError("--workers", f"--workers: must be >= 0, got {n_workers}")
+    if rollout_threads is not None and rollout_threads < 0:
+        why = f"--rollout-threads: must be >= 0, got {rollout_threads}"
+        raise ScenarioError("--rollout-threads", why)
     notes: list[str] = []
     sweep_dir, done = open_sweep_dir(plan, out_dir, notes)
     if on_start is not None:
@@ -568,14 +629,18 @@ def run_sweep(
     todo = [(p, s) for p, s in zip(plan.points, plan.scenarios, strict=True) if p.id not in done]
     if max_points is not None:
         todo = todo[: max(max_points, 0)]
-    n_new, interrupted = 0, False
+    n_new, n_steps, interrupted = 0, 0, False
+    scenario_of = {p.id: s for p, s in todo}
     if todo:
+        threads = rollout_threads
+        if threads is None:
+            threads = max(1, local_cores() // max(n_workers, 1))
         if scheduler:
             results = _run_dask(todo, scheduler, max(n_workers, 1))
         elif n_workers == 0:
-            results = _run_inline(todo)
+            results = _run_inline(todo, threads)
         else:
-            results = _run_pool(todo, min(n_workers, len(todo)))
+            results = _run_pool(todo, min(n_workers, len(todo)), threads)
         columns = plan.columns
         try:
             with open(sweep_dir / TABLE_NAME, "a", newline="") as table:
@@ -588,6 +653,7 @@ def run_sweep(
                     table.flush()
                     done[point.id] = {c: _cell(row[c]) for c in columns}
                     n_new += 1
+                    n_steps += _steps_run(scenario_of[point.id], result)
                     if on_row is not None:
                         on_row(row, len(done), len(plan.points))
         except KeyboardInterrupt:
@@ -602,11 +668,22 @@ def run_sweep(
         n_points=len(plan.points),
         n_done=len(done),
         n_new=n_new,
+        physics_steps=n_steps,
         interrupted=interrupted,
         counts=dict(sorted(counts.items())),
         wall_time_s=time.perf_counter() - t0,
         notes=notes,
     )
+
+
+def _steps_run(scenario: Scenario, row: dict[str, Any]) -> int:
+    """Physics steps a finished point ran (to its divergence, if it diverged; 0 if refused)."""
+    h = scenario.model.timestep
+    if row["status"] == "completed":
+        return round(scenario.run.duration / h)
+    if row["status"] == "diverged" and row["diverged_at_s"] is not None:
+        return round(float(row["diverged_at_s"]) / h)
+    return 0
 
 
 def _sort_table(sweep_dir: Path, plan: SweepPlan, done: dict[int, dict]) -> None:
