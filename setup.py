@@ -19,7 +19,11 @@ from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 LIBRARY = "dualarm_sim.native.libdualarm_law"
-SOURCES = ["dualarm_sim/native/src/law_core.c", "dualarm_sim/native/src/law_plugin.c"]
+SOURCES = [
+    "dualarm_sim/native/src/law_core.c",
+    "dualarm_sim/native/src/law_path.c",
+    "dualarm_sim/native/src/law_plugin.c",
+]
 
 
 def _warn(message: str) -> None:
@@ -68,7 +72,11 @@ setup(
         Extension(
             LIBRARY,
             sources=SOURCES,
-            depends=["dualarm_sim/native/src/law_core.h", "dualarm_sim/native/src/noise.h"],
+            depends=[
+                "dualarm_sim/native/src/law_core.h",
+                "dualarm_sim/native/src/law_path.h",
+                "dualarm_sim/native/src/noise.h",
+            ],
             extra_compile_args=["-O2", "-std=c11", "-Wall", "-Wno-unused-parameter"],
         )
     ],

@@ -6,6 +6,8 @@ Rows: runner.run without sinks, same steps, RK4 at 1 ms:
   pp_squeeze              targets at rest (the baseline)
   pp_squeeze + path       the same with a load path (law evaluates the path at each RK4
                           stage; the monitor computes P_ref)
+  ... + path, python      the same on controller.backend = "python" (the rows above run on
+                          "auto": compiled where the library loads)
   pp_squeeze + friction   0.5 N m joint friction (the monitor's constraint stage every step)
   pp_hetero_squeeze       a UR10e leader, UR5e follower (arm class only: same cost expected)
 The machines are shared and noisy: read the ratios, not the absolute numbers.
@@ -36,6 +38,7 @@ def main() -> None:
     cases = {
         "pp_squeeze": ("pp_squeeze", []),
         "pp_squeeze + path": ("pp_squeeze", [PATH]),
+        "pp_squeeze + path, python": ("pp_squeeze", [PATH, "controller.backend=python"]),
         "pp_squeeze + friction": ("pp_squeeze", ["model.joint_frictionloss=0.5"]),
         "pp_hetero_squeeze": ("pp_hetero_squeeze", []),
     }

@@ -259,7 +259,7 @@ def setup_run(scenario: Scenario) -> RunSetup:
     )
     sp = sensor_params(scenario)
     try:
-        choice = choose_backend(c.backend, cls, c.mode, moving_targets=bool(scenario.targets.path))
+        choice = choose_backend(c.backend, cls, c.mode)
         if choice.backend == "compiled":
             scene = compiled_scene(
                 scene, cls(scene, gains(scenario), refs), refs.at(0.0), sampled=digital, sensor=sp

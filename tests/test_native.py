@@ -26,7 +26,7 @@ from dualarm_sim.controllers.noise import gaussian6, stream_base
 from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.linearize import linearize
 from dualarm_sim.native import loader
-from dualarm_sim.native.backend import CompiledStepper, compile_model
+from dualarm_sim.native.backend import CompiledStepper, compile_model, write_setpoint
 from dualarm_sim.native.mjcf import flat_setpoint
 from dualarm_sim.runner import run
 from dualarm_sim.scenario import ScenarioError, list_scenarios, load_scenario
@@ -35,11 +35,18 @@ SHIPPED = [name for name, _ in list_scenarios()]
 REL_OUTPUT = 1e-12  # see the module docstring
 REL_TRAJECTORY = 1e-9
 ROUND_OFF_METRICS = ("audit_residual_rel", "mujoco_energy_mismatch")
+_PATH = (
+    "targets.path=[{t = 0.05, offset = [0.0, 0.0, 0.0]}, {t = 0.15, offset = [0.0, 0.0, 0.03]},"
+    " {t = 0.25, offset = [0.0, 0.03, 0.03], angle = -0.1}]"
+)
 # Shortened shipped scenarios with their events inside the run (as tests/test_runner.py).
 SHORT: dict[str, tuple[str, ...]] = {
     "pf_force_step": ("controller.force_steps=[{t = 0.15, force = 20.0}]",),
     "pp_step": ("targets.steps=[{t = 0.15, offset = [0.0, 0.0, 0.05]}]",),
     "pf_stiff_sensor": ("run.duration=0.06",),  # 0.2 ms steps: 300 of them
+    # the load path moving (lift, carry and turn) inside the 0.3 s, and at rest at the end
+    "pp_transport": (_PATH,),
+    "pf_transport": (_PATH,),
 }
 
 
@@ -107,6 +114,50 @@ def test_control_outputs_agree_on_random_states(strategy: str, extra: tuple[str,
     assert worst <= REL_OUTPUT, worst
 
 
+@pytest.mark.parametrize("name", ["pp_transport", "pf_transport"])
+def test_plugin_carries_the_setpoint_along_the_path(name: str) -> None:
+    """On 60 seeded random states, segment setpoints and times before, along and after the
+    load path: the plugin's tau equals Controller.evaluate's at data.time (which carries the
+    setpoint along the path) to REL_OUTPUT; with the setpoint written as fixed
+    (backend.write_setpoint, as linearize and the monitor's scratch do) it equals the law on
+    the setpoint as written. Along the path the two differ by > 1e-3 relative, so a plugin
+    ignoring the path (or the flag) fails."""
+    py, cc = _pair(name, _PATH)
+    rng = np.random.default_rng(15)
+    mp, mc = py.scene.model, cc.scene.model
+    dp, dc = mujoco.MjData(mp), mujoco.MjData(mc)
+    assert isinstance(cc.stepper, CompiledStepper) and py.controller.follow_path
+    act = np.concatenate([a.actuator_ids for a in cc.scene.arms])
+    dof = np.concatenate([a.dof_adr for a in cc.scene.arms])
+    worst_moving = worst_fixed = 0.0
+    moved = 0
+    for _ in range(60):
+        qpos = cc.scene.q_home + rng.normal(0, 0.15, mc.nq)
+        qvel = rng.normal(0, 0.5, mc.nv)
+        sp = _random_setpoint(rng, cc.controller.setpoint)
+        t = float(rng.uniform(0.0, 0.35))  # _PATH moves from 0.05 s to 0.25 s
+        for d in (dp, dc):
+            d.qpos[:], d.qvel[:], d.time = qpos, qvel, t
+        mujoco.mj_fwdPosition(mp, dp)
+        mujoco.mj_fwdVelocity(mp, dp)
+        py.controller.setpoint = sp
+        tau_moving = py.controller.evaluate(mp, dp).tau[dof]
+        tau_fixed = py.controller.evaluate(mp, dp, sp).tau[dof]
+        scale = np.max(np.abs(tau_moving))
+        cc.stepper.write_setpoint(dc, sp)
+        mujoco.mj_forward(mc, dc)
+        worst_moving = max(
+            worst_moving, np.max(np.abs(dc.actuator_force[act] - tau_moving)) / scale
+        )
+        write_setpoint(mc, dc, sp)
+        mujoco.mj_forward(mc, dc)
+        worst_fixed = max(worst_fixed, np.max(np.abs(dc.actuator_force[act] - tau_fixed)) / scale)
+        moved += bool(0.06 < t and np.max(np.abs(tau_moving - tau_fixed)) > 1e-3 * scale)
+    assert worst_moving <= REL_OUTPUT, worst_moving
+    assert worst_fixed <= REL_OUTPUT, worst_fixed
+    assert moved >= 30  # most of the 60 times fall where the path has moved the targets
+
+
 def test_reset_restores_the_configured_setpoint() -> None:
     """mj_resetData (which zeroes userdata) puts the plugin state back to the initial setpoint;
     mj_getState/mj_setState carry the active one."""
@@ -141,19 +192,19 @@ def _metrics(summary: dict) -> dict[str, float]:
     return out
 
 
-# A load path (targets.path) moves the targets at each RK4 stage's time; the compiled law acts
-# on a setpoint written at step boundaries, so path scenarios run on python only (tested below).
-COMPILED = [n for n in SHIPPED if not load_scenario(n).targets.path]
+# Every shipped scenario runs compiled, moving references (targets.path) included: the plugin
+# carries the setpoint along the load path at each forward pass's time (law_path.h).
+COMPILED = SHIPPED
+PATH_SCENARIOS = [n for n in SHIPPED if load_scenario(n).targets.path]
 
 
-def test_a_path_scenario_runs_on_python_and_refuses_compiled() -> None:
-    """auto falls back to python, naming why; "compiled" is refused with one line."""
-    for name in set(SHIPPED) - set(COMPILED):
+def test_a_path_scenario_picks_the_compiled_backend() -> None:
+    """auto runs a path scenario compiled, with the path configured into the plugin."""
+    assert sorted(PATH_SCENARIOS) == ["pf_transport", "pp_transport"]
+    for name in PATH_SCENARIOS:
         setup = setup_run(load_scenario(name, ["run.duration=0.01"]))
-        assert setup.backend == "python" and "targets.path" in setup.backend_reason
-        with pytest.raises(ScenarioError, match=r"targets\.path .* python backend only"):
-            setup_run(load_scenario(name, ["run.duration=0.01", "controller.backend=compiled"]))
-    assert len(SHIPPED) - len(COMPILED) == 2  # pp_transport, pf_transport
+        assert setup.backend == "compiled", setup.backend_reason
+        assert 'key="path_times" value="0.0 1.0 2.0 3.5"' in setup.scene.xml
 
 
 @pytest.mark.parametrize("name", COMPILED)
@@ -291,6 +342,28 @@ def test_bad_plugin_config_is_a_clear_error(edit: tuple[str, str], message: str)
     assert "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (('value="0.0 1.0 2.0 3.5"', 'value="0.0 2.0 1.0 3.5"'), "'path_times' must be strictly"),
+        (('value="0.0 1.0 2.0 3.5"', 'value="0.5 1.0 2.0 3.5"'), "starting at 0"),
+        (('value="0.0 0.0 0.0 -0.35"', 'value="0.0 0.0 -0.35"'), "one per path time"),
+        (('key="path_axis" value="0.0 0.0 1.0"', 'key="path_axis" value="0.0 0.0 2.0"'),
+         "'path_axis' must be a unit vector"),
+        (('key="path_centre"', 'key="path_center"'), "path_center"),
+        (('value="0.0 0.0 1.0"', 'value=""'), "all or none"),
+    ],
+)  # fmt: skip
+def test_bad_path_config_is_a_clear_error(edit: tuple[str, str], message: str) -> None:
+    """A bad load-path <config> (law_path.h's inputs) is a one-line ValueError."""
+    xml = setup_run(load_scenario("pp_transport", ["controller.backend=compiled"])).scene.xml
+    old, new = edit
+    assert old in xml
+    with pytest.raises(ValueError, match=message) as err:
+        compile_model(xml.replace(old, new, 1))
+    assert "\n" not in str(err.value)
+
+
 def test_missing_library_falls_back_and_compiled_is_refused(tmp_path, monkeypatch, capsys):
     """Loader pointed at a missing library: auto runs python with a one-line notice, and
     backend = "compiled" is a ScenarioError naming the field; the CLI exits 2, one line."""
@@ -419,6 +492,28 @@ def test_sampled_digital_controller_matches_python(integrator: str, extra: list[
         assert np.max(np.abs(a - b)) <= REL_TRAJECTORY * np.max(np.abs(a)), series
     # the force step moved the loop (so the comparison is not of two resting states)
     assert np.ptp(r["compiled"].monitor.F_s[:, :3]) > 1.0
+
+
+@pytest.mark.parametrize("name", ["pp_transport", "pf_transport"])
+def test_sampled_controller_on_a_path_matches_python(name: str, tmp_path) -> None:
+    """A digital controller (250 Hz, 6 ms output delay) on a moving load path: the plugin
+    samples the path at the sample instants' time as SampledStepper does (data.time at the
+    step that samples); trajectories and the sampled wrench to REL_TRAJECTORY, and the path
+    moved the loop (the comparison is not of two resting states)."""
+    over = [
+        'controller.mode="sampled"', "controller.rate_hz=250", "controller.delay_ms=6",
+        "run.duration=0.3", _PATH,
+    ]  # fmt: skip
+    r = {
+        b: run(load_scenario(name, [*over, f"controller.backend={b}"]), out_dir=tmp_path / b)
+        for b in ("python", "compiled")
+    }
+    assert r["compiled"].summary["backend"] == "compiled"
+    for series in ("qpos", "qvel", "tau"):
+        a, b = getattr(r["python"].monitor, series), getattr(r["compiled"].monitor, series)
+        assert np.max(np.abs(a - b)) <= REL_TRAJECTORY * np.max(np.abs(a)), series
+    moved = r["compiled"].monitor.p[-1] - r["compiled"].monitor.p[0]  # tool positions (n, 2, 3)
+    assert np.max(np.abs(moved)) > 0.01  # [m] _PATH lifts 3 cm and carries 3 cm
 
 
 def test_model_xml_alone_runs_the_closed_loop_in_a_fresh_process(tmp_path) -> None:

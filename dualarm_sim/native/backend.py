@@ -8,6 +8,10 @@ so mj_getState/mj_setState carry it); the plugin resets it to the configured ini
 on every mj_resetData, and `CompiledStepper` rewrites the active one at step boundaries. In
 sampled mode the digital controller (hold, delay queue, sensor chain, noise counter) is plugin
 state too, with the semantics of controllers/execution.py and controllers/sensing.py.
+A load path (targets.path) is configured into the plugin, which carries the written segment
+setpoint along it at each forward pass's time, as the Python law does (law_path.h); a fixed
+setpoint (`write_setpoint`, the monitor's scratch) switches that off in the data it is
+written to (the plugin state's last number, ``follow``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from dualarm_sim.native.mjcf import (
     INSTANCE_NAME,
     SETPOINT_SIZE,
     flat_setpoint,
+    instance_config,
     law_config,
     with_law_plugin,
 )
@@ -55,29 +60,18 @@ class BackendChoice:
     reason: str
 
 
-def compiled_unavailable(
-    controller_cls: type[Controller], mode: str, *, moving_targets: bool = False
-) -> str | None:
-    """Why the compiled backend cannot run this controller (in this mode), or None.
-
-    ``moving_targets``: the scenario has a load path (targets.path). The plugin acts on a
-    piecewise-constant setpoint written at step boundaries; a path moves the targets at each
-    RK4 stage's time (THEORY section 7), which only the python law follows today.
-    """
+def compiled_unavailable(controller_cls: type[Controller], mode: str) -> str | None:
+    """Why the compiled backend cannot run this controller (in this mode), or None."""
     if controller_cls not in COMPILED_LAWS:
         return (
             f"controller {controller_cls.__name__} has no compiled law "
             "(third-party plugins run on the python backend)"
         )
-    if moving_targets:
-        return "targets.path (moving references) runs on the python backend only"
     status = load_plugin()
     return None if status.loaded else status.reason
 
 
-def choose_backend(
-    requested: str, controller_cls: type[Controller], mode: str, *, moving_targets: bool = False
-) -> BackendChoice:
+def choose_backend(requested: str, controller_cls: type[Controller], mode: str) -> BackendChoice:
     """Resolve ``controller.backend``; "auto" falls back to python with a one-line notice on
     stderr (once per process and reason) when the library itself is unavailable.
 
@@ -85,7 +79,7 @@ def choose_backend(
     """
     if requested == "python":
         return BackendChoice("python", 'controller.backend = "python"')
-    why_not = compiled_unavailable(controller_cls, mode, moving_targets=moving_targets)
+    why_not = compiled_unavailable(controller_cls, mode)
     if why_not is None:
         return BackendChoice("compiled", f"compiled law library loaded ({requested})")
     if requested == "compiled":
@@ -106,8 +100,9 @@ def compiled_scene(
     external_follower: bool = False,
 ) -> Scene:
     """The scene with the arms' actuators driven by the law plugin configured for
-    ``controller`` (its gains and class), starting from ``setpoint``; ``sampled`` =
-    (period_steps, delay_steps) and ``sensor`` make it a digital controller (mjcf.law_config).
+    ``controller`` (its gains and class, its references' load path if any), starting from
+    ``setpoint``; ``sampled`` = (period_steps, delay_steps) and ``sensor`` make it a digital
+    controller (mjcf.law_config).
 
     Raises ValueError (one line, MuJoCo's compiler message) for a configuration the plugin
     refuses.
@@ -129,6 +124,7 @@ def compiled_scene(
         sampled=sampled,
         sensor=sensor,
         external_follower=external_follower,
+        path=controller.references.path,
     )
     xml = with_law_plugin(scene.xml, config, names)
     model = compile_model(xml)
@@ -151,8 +147,18 @@ def compile_model(xml: str) -> mujoco.MjModel:
         raise ValueError(" ".join(str(err).split())) from None
 
 
+def follow_index(model: mujoco.MjModel, instance: int) -> int | None:
+    """Index in ``plugin_state`` of the instance's ``follow`` flag (its last number: 1 = carry
+    the setpoint along the configured load path, 0 = take it as written), None without a
+    path."""
+    if not instance_config(model, instance)["path_times"]:
+        return None
+    return int(model.plugin_stateadr[instance] + model.plugin_statenum[instance]) - 1
+
+
 def write_setpoint(model: mujoco.MjModel, data: mujoco.MjData, setpoint: Setpoint) -> None:
-    """Make ``setpoint`` the one the compiled law acts on in ``data`` (its plugin state).
+    """Make ``setpoint`` the fixed one the compiled law acts on in ``data`` (its plugin state;
+    a configured load path no longer moves it there, like ``Controller.follow_path = False``).
 
     A no-op for a model without the law plugin (the python backend reads the controller's
     own ``setpoint``), so tools that move the setpoint can call it on either backend.
@@ -161,6 +167,9 @@ def write_setpoint(model: mujoco.MjModel, data: mujoco.MjData, setpoint: Setpoin
     if instance >= 0:
         adr = int(model.plugin_stateadr[instance])
         data.plugin_state[adr : adr + SETPOINT_SIZE] = flat_setpoint(setpoint)
+        follow = follow_index(model, instance)
+        if follow is not None:
+            data.plugin_state[follow] = 0.0
 
 
 class CompiledStepper:
@@ -192,7 +201,10 @@ class CompiledStepper:
         adr = int(model.plugin_stateadr[instance])
         self._state = slice(adr, adr + SETPOINT_SIZE)  # the setpoint leads the state
         end = adr + int(model.plugin_statenum[instance])
-        self._seen = slice(end - 6, end)  # sampled: the last six numbers (law_plugin.c)
+        if follow_index(model, instance) is not None:
+            end -= 1  # the follow flag is last
+        self._seen = slice(end - 6, end)  # sampled: the six numbers before it (law_plugin.c)
+        self._follow = follow_index(model, instance)
         self._written: Setpoint | None = None
 
     def seen(self, data: mujoco.MjData) -> np.ndarray:
@@ -203,8 +215,11 @@ class CompiledStepper:
         return data.plugin_state[self._seen].copy()
 
     def write_setpoint(self, data: mujoco.MjData, setpoint: Setpoint) -> None:
-        """Make ``setpoint`` the one the plugin acts on in ``data``."""
+        """Make ``setpoint`` (a segment's) the one the plugin acts on in ``data``, carried along
+        the configured load path, if any, as the Python law carries its own."""
         data.plugin_state[self._state] = flat_setpoint(setpoint)
+        if self._follow is not None:
+            data.plugin_state[self._follow] = 1.0
         self._written = setpoint
 
     def write_follower_wrench(self, data: mujoco.MjData, W_2: np.ndarray) -> None:
@@ -235,7 +250,9 @@ def actuation_scratch(
     None), the step marked as sampled already, so the plugin outputs the torque it holds (the
     one held during the step that ended at this state; law_plugin.c's ``o_flag``, right after
     the step counter at SETPOINT_SIZE, for a plugin without an external follower wrench, as
-    the runner builds it). Returns False (nothing done) for a model without the plugin.
+    the runner builds it). A written ``setpoint`` is taken as given (already carried along a
+    load path to the state's time): the scratch's ``follow`` flag is cleared. Returns False
+    (nothing done) for a model without the plugin.
     """
     instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
     if instance < 0:
@@ -246,4 +263,7 @@ def actuation_scratch(
         scratch.plugin_state[adr + SETPOINT_SIZE + 1] = 1.0  # o_flag: this step sampled
     else:
         scratch.plugin_state[adr : adr + SETPOINT_SIZE] = flat_setpoint(setpoint)
+        follow = follow_index(model, instance)
+        if follow is not None:
+            scratch.plugin_state[follow] = 0.0
     return True

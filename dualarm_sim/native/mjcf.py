@@ -14,11 +14,12 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 
+import mujoco
 import numpy as np
 
 from dualarm_sim.controllers.base import Gains
 from dualarm_sim.controllers.noise import MASK
-from dualarm_sim.controllers.references import Setpoint
+from dualarm_sim.controllers.references import LoadPath, Setpoint
 from dualarm_sim.controllers.sensing import SensorParams
 from dualarm_sim.native.loader import PLUGIN_NAME
 
@@ -26,10 +27,19 @@ INSTANCE_NAME = "law"
 SETPOINT_SIZE = 30  # p_1d (3), R_1d (9), p_2d (3), R_2d (9), F_d (6): law_core.h
 #: plugin-state slice (from the instance's address) of an external follower wrench
 EXTERNAL_WRENCH = slice(SETPOINT_SIZE, SETPOINT_SIZE + 6)
+#: the plugin's configuration keys in its order (law_plugin.c kAttributes): MuJoCo stores an
+#: instance's values in this order in ``plugin_attr``, one null-terminated string each
+ATTRIBUTES = (
+    "strategy", "kp", "kv", "kp_rot", "kv_rot", "kf", "follower_kv", "follower_kv_rot",
+    "joint_power_injection", "ks", "kr", "leader_site", "follower_site", "grasp_site",
+    "setpoint", "mode", "period_steps", "delay_steps", "sensor_std", "sensor_alpha",
+    "sensor_delay", "seed", "follower_wrench", "path_times", "path_offsets", "path_angles",
+    "path_axis", "path_centre",
+)  # fmt: skip
 
 
 def _fmt(values: object) -> str:
-    return " ".join(repr(float(v)) for v in np.atleast_1d(np.asarray(values, dtype=float)))
+    return " ".join(repr(float(v)) for v in np.asarray(values, dtype=float).ravel())
 
 
 def flat_setpoint(sp: Setpoint) -> np.ndarray:
@@ -48,6 +58,7 @@ def law_config(
     sampled: tuple[int, int] | None = None,
     sensor: SensorParams | None = None,
     external_follower: bool = False,
+    path: LoadPath | None = None,
 ) -> dict[str, str]:
     """The plugin's configuration: strategy "pp" | "pf", gains (controllers/base.py Gains),
     sensor stiffnesses ks [N/m], kr [N m/rad], site names (leader tool, follower tool, load
@@ -57,6 +68,8 @@ def law_config(
     ``sensor``: its sensor chain (controllers/sensing.py), None or inactive = the true wrench.
     ``external_follower``: the follower's wrench W_2 is read from the plugin state (6 numbers
     after the setpoint, `EXTERNAL_WRENCH`), written from outside (DualArmEnv's policy).
+    ``path``: the load path (targets.path) the plugin carries the setpoint along, at each
+    forward pass's time (law_path.h); None: the setpoint is taken as written.
     """
     digital: dict[str, str] = {}
     if sampled is not None:
@@ -74,6 +87,14 @@ def law_config(
             }
     if external_follower:
         digital["follower_wrench"] = "external"
+    if path is not None:
+        digital |= {
+            "path_times": _fmt(path.times),
+            "path_offsets": _fmt(path.offsets),
+            "path_angles": _fmt(path.angles),
+            "path_axis": _fmt(path.axis),
+            "path_centre": _fmt(path.centre),
+        }
     return {
         "strategy": strategy,
         "kp": _fmt(gains.kp),
@@ -92,6 +113,14 @@ def law_config(
         "setpoint": _fmt(flat_setpoint(setpoint)),
         **digital,
     }
+
+
+def instance_config(model: mujoco.MjModel, instance: int) -> dict[str, str]:
+    """The configuration values of a law-plugin instance as compiled into ``model`` (MuJoCo
+    stores them in `ATTRIBUTES` order, unset ones as empty strings)."""
+    raw = model.plugin_attr[model.plugin_attradr[instance] :].tobytes()
+    values = raw.split(b"\0")[: len(ATTRIBUTES)]
+    return {k: v.decode() for k, v in zip(ATTRIBUTES, values, strict=True)}
 
 
 def with_law_plugin(xml: str, config: Mapping[str, str], actuators: Sequence[str]) -> str:

@@ -17,16 +17,24 @@
 // follower_wrench ("law" | "external"): "external" takes the follower's tool wrench W_2 from
 // the state (6 numbers after the setpoint, written from outside, e.g. by a learned policy).
 //
+// Optional moving references (law_path.h, controllers/references.py LoadPath): path_times
+// (m >= 2 numbers, the first 0, strictly increasing), path_offsets (3 m), path_angles (m),
+// path_axis (3, unit), path_centre (3); all or none. With a path the law acts on the state's
+// (segment) setpoint carried by the path to each forward pass's d->time (every RK4 stage; in
+// sampled mode the sample instant's), unless the state's last number (follow, 1 on reset) is
+// 0: then the setpoint is taken as given (a fixed target, e.g. linearize's rest target).
+//
 // State (plugin_state, so mj_getState/mj_setState carry the whole closed loop): the active
 // setpoint (30), set to the configured one on every reset (the Python runner rewrites it at
 // step boundaries); the external follower wrench (6, zero on reset) if configured; in sampled mode also the step counter, the held torque (nv), the output
-// delay queue, the sensor chain (filter output, FIFO, sample counter of the noise) and,
-// last, the wrench the law acted on at the latest sample (6).
+// delay queue, the sensor chain (filter output, FIFO, sample counter of the noise) and the
+// wrench the law acted on at the latest sample (6); with a path, last, the follow flag (1).
 //
 // The parsed configuration is cached per mjData, keyed by the model pointer AND the bytes of
 // the instance's configuration, so one mjData stepping several models (rollout model lists)
 // re-reads the configuration of the model it is given.
 #include <errno.h>
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -35,6 +43,7 @@
 #include <mujoco/mujoco.h>
 
 #include "law_core.h"
+#include "law_path.h"
 #include "noise.h"
 
 #define PLUGIN_NAME "dualarm.law"
@@ -43,7 +52,8 @@ static const char* const kAttributes[] = {
   "strategy", "kp", "kv", "kp_rot", "kv_rot", "kf", "follower_kv", "follower_kv_rot",
   "joint_power_injection", "ks", "kr", "leader_site", "follower_site", "grasp_site",
   "setpoint", "mode", "period_steps", "delay_steps", "sensor_std", "sensor_alpha",
-  "sensor_delay", "seed", "follower_wrench",
+  "sensor_delay", "seed", "follower_wrench", "path_times", "path_offsets", "path_angles",
+  "path_axis", "path_centre",
 };
 #define NOISE_STREAM 1  // controllers/sensing.py NOISE_STREAM
 #define NATTRIBUTE ((int)(sizeof(kAttributes) / sizeof(kAttributes[0])))
@@ -60,7 +70,9 @@ typedef struct {
   // plugin_state layout (offsets from the instance's address)
   int nv, nqueue, nstate;
   int o_k, o_flag, o_held, o_qhead, o_qcount, o_queue, o_primed, o_y, o_fhead, o_fifo, o_n;
-  int o_seen;  // sampled: the wrench the law acted on at the latest sample (6, last)
+  int o_seen;  // sampled: the wrench the law acted on at the latest sample (6)
+  int o_follow;  // with a path: follow it (1) or take the setpoint as given (0); last
+  dl_path path;  // path.n = 0: no path
 } dl_config;
 
 typedef struct {
@@ -118,6 +130,83 @@ static int parse_int(int* out, const char* key, const char* text, int lo, int hi
     return -1;
   }
   *out = (int)v;
+  return 0;
+}
+
+// Up to max numbers from a config value into out, their count into *n (0 for empty text).
+static int parse_list(mjtNum* out, int max, int* n, const char* key, const char* text,
+                      char* err, int err_sz) {
+  const char* c = text ? text : "";
+  *n = 0;
+  for (;;) {
+    while (*c == ' ' || *c == '\t' || *c == '\n') c++;
+    if (!*c) return 0;
+    char* end;
+    errno = 0;
+    double v = strtod(c, &end);
+    if (end == c || errno || !isfinite(v)) {
+      snprintf(err, err_sz, "config '%s' must hold finite numbers, got '%s'", key, text);
+      return -1;
+    }
+    if (*n == max) {
+      snprintf(err, err_sz, "config '%s' holds more than %d numbers", key, max);
+      return -1;
+    }
+    out[(*n)++] = v;
+    c = end;
+  }
+}
+
+// The optional load path (path_* keys): all or none, validated like LoadPath's inputs.
+static int read_path(dl_path* path, const mjModel* m, int instance, char* err, int err_sz) {
+  static const char* const keys[] = {"path_times", "path_offsets", "path_angles", "path_axis",
+                                     "path_centre"};
+  const char* text[5];
+  int given = 0;
+  for (int i = 0; i < 5; i++) {
+    text[i] = mj_getPluginConfig(m, instance, keys[i]);
+    given += text[i] && *text[i];
+  }
+  path->n = 0;
+  if (!given) return 0;
+  if (given != 5) {
+    snprintf(err, err_sz, "config 'path_times', 'path_offsets', 'path_angles', 'path_axis', "
+             "'path_centre' must be given all or none");
+    return -1;
+  }
+  int n, n_off, n_ang;
+  if (parse_list(path->times, DL_PATH_MAX, &n, keys[0], text[0], err, err_sz) ||
+      parse_list(&path->offsets[0][0], 3 * DL_PATH_MAX, &n_off, keys[1], text[1], err,
+                 err_sz) ||
+      parse_list(path->angles, DL_PATH_MAX, &n_ang, keys[2], text[2], err, err_sz) ||
+      parse_numbers(path->axis, 3, keys[3], text[3], err, err_sz) ||
+      parse_numbers(path->centre, 3, keys[4], text[4], err, err_sz)) {
+    return -1;
+  }
+  if (n < 2 || path->times[0] != 0) {
+    snprintf(err, err_sz, "config 'path_times' must hold 2 to %d times starting at 0, got '%s'",
+             DL_PATH_MAX, text[0]);
+    return -1;
+  }
+  for (int i = 1; i < n; i++) {
+    if (!(path->times[i] > path->times[i - 1])) {
+      snprintf(err, err_sz, "config 'path_times' must be strictly increasing, got '%s'",
+               text[0]);
+      return -1;
+    }
+  }
+  if (n_off != 3 * n || n_ang != n) {
+    snprintf(err, err_sz, "config 'path_offsets' must hold 3 x %d and 'path_angles' %d "
+             "numbers (one per path time), got %d and %d", n, n, n_off, n_ang);
+    return -1;
+  }
+  mjtNum norm = mju_norm3(path->axis);
+  if (!isfinite(norm) || fabs(norm - 1) > 1e-12) {  // written normalised (build.load_path)
+    snprintf(err, err_sz, "config 'path_axis' must be a unit vector, got '%s'", text[3]);
+    return -1;
+  }
+  path->n = n;
+  dl_path_prepare(path);
   return 0;
 }
 
@@ -185,9 +274,12 @@ static int read_sampled(dl_config* cfg, const mjModel* m, int instance, char* er
              follower);
     return -1;
   }
+  if (read_path(&cfg->path, m, instance, err, err_sz)) return -1;
   int nv = cfg->nv = m->nv, o = DL_SETPOINT_SIZE + 6 * cfg->external;
   cfg->nqueue = cfg->delay / cfg->period + 2;  // entries alive at once, + one being added
+  cfg->o_follow = -1;
   if (!cfg->sampled) {
+    if (cfg->path.n) cfg->o_follow = o++;
     cfg->nstate = o;
     return 0;
   }
@@ -202,7 +294,8 @@ static int read_sampled(dl_config* cfg, const mjModel* m, int instance, char* er
   cfg->o_fhead = o++;
   cfg->o_fifo = o; o += 6 * cfg->sensor_delay;
   cfg->o_n = o++;
-  cfg->o_seen = o; o += 6;  // last, so Python finds it at nstate - 6
+  cfg->o_seen = o; o += 6;  // Python finds it at nstate - 6 (- 1 with a path)
+  if (cfg->path.n) cfg->o_follow = o++;
   cfg->nstate = o;
   return 0;
 }
@@ -279,15 +372,16 @@ static int refresh(dl_cache* cache, const mjModel* m, int instance, char* err, i
 
 static int law_nstate(const mjModel* m, int instance) {
   char err[512];
-  dl_config cfg;
+  static _Thread_local dl_config cfg;  // large (the path): not on the stack
   // a bad configuration is reported by init (which then fails the compile)
   return read_config(&cfg, m, instance, err, sizeof(err)) ? DL_SETPOINT_SIZE : cfg.nstate;
 }
 
 // Zero everything after the setpoint: the external wrench and the digital controller's
-// memory (the next step is step 0 again).
+// memory (the next step is step 0 again); a path is followed again.
 static void reset_sampled(const dl_config* cfg, mjtNum* st) {
   mju_zero(st + DL_SETPOINT_SIZE, cfg->nstate - DL_SETPOINT_SIZE);
+  if (cfg->o_follow >= 0) st[cfg->o_follow] = 1;
 }
 
 static int law_init(const mjModel* m, mjData* d, int instance) {
@@ -378,6 +472,9 @@ static void law_torque(mjtNum* tau, const mjModel* m, mjData* d, const dl_config
   if (sensed) sense(cfg, st, s.F_s);
   if (cfg->sampled) mju_copy(st + cfg->o_seen, s.F_s, 6);  // logged as sensor_wrench_seen
   dl_setpoint_unpack(&sp, st);
+  if (cfg->o_follow >= 0 && st[cfg->o_follow] != 0) {  // the segment setpoint, carried
+    dl_path_move(&sp, &cfg->path, d->time);           // to this forward pass's time
+  }
   dl_law(W, &s, &sp, &cfg->gains);
   if (cfg->external) {  // an outside follower wrench (a policy), right after the setpoint
     mju_copy(W[1], st + DL_SETPOINT_SIZE, 6);
