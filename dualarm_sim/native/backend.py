@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import weakref
 from dataclasses import dataclass
 
 import mujoco
@@ -147,13 +148,22 @@ def compile_model(xml: str) -> mujoco.MjModel:
         raise ValueError(" ".join(str(err).split())) from None
 
 
+#: model -> follow_index (the monitor asks at every step; parsing the config costs ~5 us)
+_follow_cache: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, int | None]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
 def follow_index(model: mujoco.MjModel, instance: int) -> int | None:
     """Index in ``plugin_state`` of the instance's ``follow`` flag (its last number: 1 = carry
     the setpoint along the configured load path, 0 = take it as written), None without a
     path."""
-    if not instance_config(model, instance)["path_times"]:
-        return None
-    return int(model.plugin_stateadr[instance] + model.plugin_statenum[instance]) - 1
+    known = _follow_cache.setdefault(model, {})
+    if instance not in known:
+        has_path = bool(instance_config(model, instance)["path_times"])
+        end = int(model.plugin_stateadr[instance] + model.plugin_statenum[instance])
+        known[instance] = end - 1 if has_path else None
+    return known[instance]
 
 
 def write_setpoint(model: mujoco.MjModel, data: mujoco.MjData, setpoint: Setpoint) -> None:
