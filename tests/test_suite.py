@@ -303,3 +303,29 @@ def test_compiled_and_python_envs_agree(tmp_path) -> None:
         # the env held each action for 1 step (control_steps=1), as the period-1 controller
         d = np.max(np.abs(envs["compiled"].data.qpos - builtin.setup.data.qpos))
         assert d <= 1e-9
+
+
+def test_compiled_and_python_envs_agree_on_a_load_path() -> None:
+    """pf_transport with a path moving inside 0.3 s: the compiled env's leader law follows the
+    path at each sample's time like the python env's (observations to 1e-9 of their scale, as
+    above), and the path moved the follower (so the two are not resting states)."""
+    path = (
+        "targets.path=[{t = 0.05, offset = [0.0, 0.0, 0.0]}, {t = 0.25, offset = [0.0, 0.03,"
+        " 0.03], angle = -0.1}]"
+    )
+    over = ["run.duration=0.3", path]
+    envs = {b: DualArmEnv("pf_transport", overrides=[*over, f"controller.backend={b}"])
+            for b in ("python", "compiled")}  # fmt: skip
+    assert envs["compiled"].setup.backend == "compiled"
+    first, final = {}, {}
+    for b, env in envs.items():
+        ts = env.reset()
+        first[b] = ts.observation
+        while not ts.last():
+            ts = env.step(pf_policy(env, ts.observation))
+        final[b] = ts.observation
+    for key, value in final["python"].items():
+        scale = max(float(np.max(np.abs(value))), 1e-3)
+        assert np.max(np.abs(final["compiled"][key] - value)) <= 1e-9 * scale, key
+    moved = final["compiled"]["follower_position"] - first["compiled"]["follower_position"]
+    assert np.max(np.abs(moved)) > 0.01  # [m] the path lifts and carries 3 cm
