@@ -21,6 +21,7 @@ from setuptools.command.build_ext import build_ext
 LIBRARY = "dualarm_sim.native.libdualarm_law"
 SOURCES = [
     "dualarm_sim/native/src/law_core.c",
+    "dualarm_sim/native/src/law_path.c",
     "dualarm_sim/native/src/law_plugin.c",
     "dualarm_sim/native/src/monitor_plugin.c",
 ]
@@ -72,7 +73,11 @@ setup(
         Extension(
             LIBRARY,
             sources=SOURCES,
-            depends=["dualarm_sim/native/src/law_core.h", "dualarm_sim/native/src/noise.h"],
+            depends=[
+                "dualarm_sim/native/src/law_core.h",
+                "dualarm_sim/native/src/law_path.h",
+                "dualarm_sim/native/src/noise.h",
+            ],
             extra_compile_args=["-O2", "-std=c11", "-Wall", "-Wno-unused-parameter"],
         )
     ],
