@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+import dualarm_sim.arms as arms
 import dualarm_sim.paths as paths
-from dualarm_sim import arms
 from dualarm_sim.arms import ArmClass
 from dualarm_sim.errors import DualArmError
 from dualarm_sim.kinematics import solve_site_pose
