@@ -280,7 +280,7 @@ def setup_run(scenario: Scenario) -> RunSetup:
             else ContinuousStepper(controller)
         )
     elif choice.backend == "compiled":
-        stepper = CompiledStepper(controller, scene.model, sampled=digital)
+        stepper = CompiledStepper(controller, scene.model, sampled=digital, sensor=sp)
     else:
         assert digital is not None
         period, delay = digital

@@ -19,15 +19,14 @@ from dualarm_sim import cli
 from dualarm_sim.build import setup_run
 from dualarm_sim.controllers.execution import control_callback
 from dualarm_sim.linearize import (
-    SensorChain,
-    _queue_layout,
     _rest_data,
     _transition_fd,
     agrees,
     agrees_outcome,
     find_equilibrium,
     linearize,
-    sampled_period_step,
+    mean_loop,
+    sampled_period_map,
     simulate,
     step_jacobians_fd,
 )
@@ -145,98 +144,107 @@ def test_sensor_chain_is_in_the_state() -> None:
     assert lin.verdict == "stable"
 
 
+@pytest.mark.parametrize("backend", ["python", "compiled"])
 @pytest.mark.parametrize(
     "overrides",
     [
         [],  # sampled_delay as shipped: D = P (RK4)
-        [EULER, "controller.delay_ms=1.0"],  # D not a multiple of P
+        [EULER, "controller.delay_ms=5.0"],  # D = 2.5 P: held ctrl + 2 queued
         [  # a sensor chain with filter and delay (noise off: deterministic)
             "controller.strategy='pf'",
-            "controller.delay_ms=0.0",
+            "controller.delay_ms=1.0",
             "controller.sensor_filter_hz=100.0",
             "controller.sensor_delay_ms=4.0",
         ],
     ],
 )
-def test_period_map_reproduces_the_sampled_stepper(overrides: list[str]) -> None:
-    """`sampled_period_step` (the map that is linearised) follows `SampledStepper` exactly:
-    from the scenario's kicked initial state, primed like the stepper at step 0, both agree
-    at every period boundary (bit for bit without a filter; 1e-12 with one, whose update is
-    written differently). The map is built from the python reference's SampledStepper (as
-    `linearize` builds it on either backend), so the run it is checked against is python's."""
-    scenario = load_scenario("sampled_delay", [*overrides, "controller.backend=python"])
-    setup = setup_run(scenario)
-    model, stepper = setup.scene.model, setup.stepper
-    setup.controller.setpoint = setup.controller.references.setpoints[-1]
-    chain = SensorChain.of(setup)
-    L, _ = _queue_layout(stepper.period_steps, stepper.delay_steps)
-    ours = mujoco.MjData(model)
-    mujoco.mj_copyData(ours, model, setup.data)
-    probe = mujoco.MjData(model)
-    mujoco.mj_copyData(probe, model, setup.data)
-    from dualarm_sim.linearize import _law_ctrl
+def test_controller_memory_round_trip_continues_the_run(overrides: list[str], backend: str) -> None:
+    """The period map sets the digital controller's memory (`memory` / `set_memory`, the same
+    layout on both steppers) into a data and steps the one stepper: from the kicked initial
+    state, read the state and the memory at a sample boundary, run on; then put both back
+    into another data whose memory was forgotten (`restart`) and run again: the same
+    trajectory, bit for bit (the same numbers, set where the stepper reads them)."""
+    setup = setup_run(load_scenario("sampled_delay", [*overrides, f"controller.backend={backend}"]))
+    model, stepper, d = setup.scene.model, setup.stepper, setup.data
+    P = stepper.period_steps
+    k0 = 6 * P
+    for k in range(k0):
+        stepper.step(model, d, k)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, d, state, spec)
+    memory = stepper.memory(d)
+    L = -(-stepper.delay_steps // P)
+    ns = 0 if stepper.sensor_params is None else stepper.sensor_params.state_dim
+    assert memory.shape == (ns + L * model.nu,)
+    runs = []
+    for again in (False, True):
+        if again:
+            d = mujoco.MjData(model)
+            mujoco.mj_setState(model, d, state, spec)
+            stepper.restart(d)
+            stepper.set_memory(d, k0, memory)
+        qpos = []
+        for k in range(k0, k0 + 10 * P):
+            stepper.step(model, d, k)
+            qpos.append(d.qpos.copy())
+        runs.append((np.array(qpos), stepper.memory(d)))
+    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+    assert np.max(np.abs(runs[0][0][-1] - runs[0][0][0])) > 1e-5  # it moved
 
-    u0, F0 = _law_ctrl(setup, probe)
-    s, queue = chain.rest(F0), [u0] * L
-    theirs = setup.data
-    tol = 1e-12 if chain.dim else 0.0
-    for j in range(40):
-        for i in range(stepper.period_steps):
-            stepper.step(model, theirs, j * stepper.period_steps + i)
-        s, queue = sampled_period_step(setup, ours, s, queue, chain)
-        assert np.max(np.abs(ours.qpos - theirs.qpos)) <= tol, j
-        assert np.max(np.abs(ours.qvel - theirs.qvel)) <= tol * 1e3, j
-    assert np.max(np.abs(theirs.qvel)) > 1e-3  # it moved
+
+def test_controller_memory_is_the_same_on_both_backends() -> None:
+    """The same run on either backend: the memory read at the same boundary agrees to the
+    backends' trajectory agreement (tests/test_native.py: 1e-9 relative)."""
+    over = ["controller.delay_ms=5.0", "controller.sensor_filter_hz=100.0",
+            "controller.sensor_delay_ms=4.0", "controller.strategy='pf'"]  # fmt: skip
+    mem = {}
+    for b in ("python", "compiled"):
+        setup = setup_run(load_scenario("sampled_delay", [*over, f"controller.backend={b}"]))
+        for k in range(40 * setup.stepper.period_steps):
+            setup.stepper.step(setup.scene.model, setup.data, k)
+        mem[b] = setup.stepper.memory(setup.data)
+    scale = np.max(np.abs(mem["python"]))
+    assert np.max(np.abs(mem["python"] - mem["compiled"])) <= 1e-9 * scale
 
 
 # ------------------------------------------------------------- modes vs real motion
 def _modal_ratio(lin, setup, base, steps: int, mode: str) -> tuple[complex, complex]:
     """(lambda, c_N / c_0) for the most dangerous or slowest mode: start at the equilibrium +
     a 1e-7 perturbation along Re(eigenvector), run the real closed loop N periods
-    (continuous: mj_step with the controller as callback; sampled: `sampled_period_step`,
-    which reproduces SampledStepper) and project the deviation on the left eigenvector."""
+    (continuous: mj_step with the controller as callback; sampled: the scenario's own stepper
+    through `sampled_period_map`, which sets state and controller memory, steps one period
+    and reads both back) and project the deviation on the left eigenvector."""
     model = setup.scene.model
-    nv, nu = model.nv, model.nu
+    nv = model.nv
     lam, V = np.linalg.eig(lin.A)
     target = (lin.most_dangerous if mode == "dangerous" else lin.slowest).eigenvalue
     i = int(np.argmin(np.abs(lam - target)))
     w = np.linalg.inv(V)[i]
     v = V[:, i].real
     delta = 1e-7 / np.max(np.abs(v))
+    if lin.method == "sampled-augmented":
+        with control_callback(None):
+            f, _ = sampled_period_map(setup, base)
+            z0 = delta * v
+            z = z0
+            for _ in range(steps):
+                z = f(z)
+        return complex(lam[i]), complex(w @ z) / complex(w @ z0)
     d = mujoco.MjData(model)
     mujoco.mj_copyData(d, model, base)
     mujoco.mj_integratePos(model, d.qpos, delta * v[:nv], 1.0)
     d.qvel[:] += delta * v[nv : 2 * nv]
-    sampled = lin.method == "sampled-augmented"
-    chain = SensorChain.of(setup)
-    if sampled:
-        from dualarm_sim.linearize import _law_ctrl
-
-        probe = mujoco.MjData(model)
-        mujoco.mj_copyData(probe, model, base)
-        u0, F0 = _law_ctrl(setup, probe)
-        s0 = chain.rest(F0)
-        L, _ = _queue_layout(lin.period_steps, lin.delay_steps)
-        x0 = 2 * nv + chain.dim
-        s = s0 + delta * v[2 * nv : x0]
-        queue = [u0 + delta * v[x0 + a * nu : x0 + (a + 1) * nu] for a in range(L)]
 
     def coord() -> complex:
         dq = np.empty(nv)
         mujoco.mj_differentiatePos(model, dq, 1.0, base.qpos, d.qpos)
-        z = [dq, d.qvel]
-        if sampled:
-            z += [s - s0, *(u - u0 for u in queue)]
-        return complex(w @ np.concatenate(z))
+        return complex(w @ np.concatenate([dq, d.qvel]))
 
     c0 = coord()
-    if sampled:
+    with control_callback(setup.controller):
         for _ in range(steps):
-            s, queue = sampled_period_step(setup, d, s, queue, chain)
-    else:
-        with control_callback(setup.controller):
-            for _ in range(steps):
-                mujoco.mj_step(model, d)
+            mujoco.mj_step(model, d)
     return complex(lam[i]), coord() / c0
 
 
@@ -258,11 +266,7 @@ def test_eigenvalue_is_the_motion_of_a_small_perturbation(
     """The modal coordinate c of a small perturbation is multiplied by lambda per period in
     the real closed loop: c_N / c_0 = lambda^N. Measured: 8e-8 (Euler), 3e-7 (RK4), 2e-6 (the
     flip mode, amplified 1.8e5-fold); tolerance 2e-5."""
-    scenario = load_scenario(name, overrides)
-    if scenario.controller.mode == "sampled":
-        # sampled_period_step steps the python SampledStepper's period map (linearize builds
-        # a sampled scenario's map from the python reference on either backend)
-        scenario = load_scenario(name, [*overrides, "controller.backend=python"])
+    scenario = mean_loop(load_scenario(name, overrides))  # noise off, as linearize
     lin = linearize(scenario, cross_check=False)
     setup = setup_run(scenario)
     eq = find_equilibrium(setup)

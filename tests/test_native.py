@@ -320,19 +320,22 @@ def test_missing_library_falls_back_and_compiled_is_refused(tmp_path, monkeypatc
     assert not out.exists() or not any(out.iterdir())
 
 
-@pytest.mark.parametrize(
-    "name", [n for n in COMPILED if load_scenario(n).controller.mode != "sampled"]
-)
+@pytest.mark.parametrize("name", COMPILED)
 def test_linearize_gives_the_same_verdict_on_both_backends(name: str) -> None:
-    """`linearize` on each shipped continuous scenario (a sampled one's period map is always
-    built from the Python reference, linearize/api.py, so there is nothing to compare):
-    same verdict; spectral radius to 1e-6 relative (the closed-loop Jacobians differ by the
-    backends' round-off over the FD step, ~1e-9 relative)."""
+    """`linearize` on each shipped scenario (a sampled one differentiates the period map of
+    its own stepper, the plugin's digital controller on the compiled backend): same verdict;
+    spectral radius to 1e-6 relative (the closed-loop Jacobians differ by the backends'
+    round-off over the FD step, ~1e-9 relative; measured 3e-10 for realistic_sensor)."""
     lin = {
         b: linearize(name, [f"controller.backend={b}"], cross_check=False)
         for b in ("python", "compiled")
     }
     assert lin["python"].verdict == lin["compiled"].verdict
+    if lin["compiled"].method == "sampled-augmented":
+        # the compiled map's FD against the python reference's semi-analytic matrix
+        # (measured 2e-10 sampled_delay, 3e-12 realistic_sensor; the FD's own error ~3e-10)
+        check = linearize(name, ["controller.backend=compiled"]).cross_check
+        assert check is not None and check < 1e-8
     rho_p, rho_c = lin["python"].spectral_radius, lin["compiled"].spectral_radius
     assert abs(rho_p - rho_c) <= 1e-6 * rho_p
 

@@ -117,6 +117,12 @@ class SensorParams:
             C[0, d - 1] = 1.0
         return A, B, C, D
 
+    @property
+    def state_dim(self) -> int:
+        """Dimension of the chain's (noise-free) state over all six components: 6 max(d, 1)
+        (`state_space`), 0 for an inactive chain (which runs as no chain at all)."""
+        return 6 * max(self.delay_samples, 1) if self.active else 0
+
 
 class SensorPipeline:
     """The stateful sensor chain of one run; call it with each control sample's true wrench.
@@ -160,3 +166,20 @@ class SensorPipeline:
         self.n_samples += 1
         self.last_true, self.last_sensed = F_s, out
         return out
+
+    def state(self) -> np.ndarray:
+        """The chain's state s (`SensorParams.state_dim`,) [N, N m], component-major: per
+        component (y[n-1], ..., y[n-m]) as in `SensorParams.state_space` (the noise counter
+        is not in it). Raises ValueError before the priming sample."""
+        if self._y is None:
+            raise ValueError("the sensor chain has no state before its first sample")
+        if not self._fifo:
+            return self._y.copy()
+        return np.stack(list(self._fifo)[::-1], axis=1).reshape(-1)  # newest first
+
+    def set_state(self, s: np.ndarray) -> None:
+        """Make ``s`` (layout of `state`) the chain's state, as if primed already."""
+        d = self.params.delay_samples
+        lags = np.asarray(s, dtype=float).reshape(6, max(d, 1))
+        self._y = lags[:, 0].copy()  # y[n-1], the filter's memory
+        self._fifo = deque(lags[:, i].copy() for i in reversed(range(d)))  # oldest first

@@ -110,7 +110,7 @@ mjd_transitionFD), `sampled` (SensorChain, law Jacobians, delay queue, period ma
 
 from __future__ import annotations
 
-from dualarm_sim.linearize.api import CROSS_CHECK_MAX_STEPS, linearize
+from dualarm_sim.linearize.api import linearize, mean_loop
 from dualarm_sim.linearize.command import add_linearize_parser, cmd_linearize, print_report
 from dualarm_sim.linearize.compare import (
     GROWING_RATIO,
@@ -147,15 +147,13 @@ from dualarm_sim.linearize.sampled import (
     law_jacobians,
     sampled_period_map,
     sampled_period_matrix,
-    sampled_period_step,
+    semi_analytic_matrix,
 )
 from dualarm_sim.linearize.sampled import _law_ctrl as _law_ctrl
-from dualarm_sim.linearize.sampled import _queue_layout as _queue_layout
 
 __all__ = [
     "CONTINUATION_MIN_STEP",
     "CONTROLLER_STATE",
-    "CROSS_CHECK_MAX_STEPS",
     "FD_EPS",
     "FD_EPS_INPUT",
     "GROWING_RATIO",
@@ -182,10 +180,11 @@ __all__ = [
     "find_equilibrium",
     "law_jacobians",
     "linearize",
+    "mean_loop",
     "print_report",
     "sampled_period_map",
     "sampled_period_matrix",
-    "sampled_period_step",
+    "semi_analytic_matrix",
     "simulate",
     "step_jacobians_fd",
 ]

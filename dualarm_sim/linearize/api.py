@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from dualarm_sim.build import setup_run
-from dualarm_sim.controllers.execution import SampledStepper, control_callback
+from dualarm_sim.controllers.execution import SampledStepper, control_callback, queue_length
 from dualarm_sim.linearize.equilibrium import _rest_data, find_equilibrium
 from dualarm_sim.linearize.jacobians import (
     FD_EPS,
@@ -24,16 +24,27 @@ from dualarm_sim.linearize.results import Linearization
 from dualarm_sim.linearize.sampled import (
     SensorChain,
     _fd_of_map,
-    _queue_layout,
-    law_jacobians,
     sampled_period_map,
-    sampled_period_matrix,
+    semi_analytic_matrix,
 )
 from dualarm_sim.linearize.state import _state_labels, _tool_jacobian
+from dualarm_sim.native.backend import CompiledStepper
 from dualarm_sim.scenario import Scenario, load_scenario
 
-# Cross-check the sampled period map by direct FD only when it costs at most this many steps.
-CROSS_CHECK_MAX_STEPS = 20000
+
+def mean_loop(scenario: Scenario) -> Scenario:
+    """The scenario whose closed loop `linearize` linearises: its sensor noise left out (the
+    linearisation is of the mean loop; the noise would make the period map random)."""
+    c = scenario.controller
+    if not (c.sensor_noise_N or c.sensor_noise_Nm):
+        return scenario
+    c = dataclasses.replace(c, sensor_noise_N=0.0, sensor_noise_Nm=0.0)
+    return dataclasses.replace(scenario, controller=c)
+
+
+def _on_python(scenario: Scenario) -> Scenario:
+    c = dataclasses.replace(scenario.controller, backend="python")
+    return dataclasses.replace(scenario, controller=c)
 
 
 def linearize(
@@ -46,20 +57,15 @@ def linearize(
     """Linearise a scenario's closed loop at its final-setpoint equilibrium.
 
     ``scenario``: a Scenario, or a shipped name / .toml path loaded with ``overrides``.
-    ``cross_check``: also compute A by the independent FD (continuous: own step FD vs
-    mjd_transitionFD; sampled: direct FD of the augmented period map); None = when cheap
-    (always for continuous; sampled if it costs <= CROSS_CHECK_MAX_STEPS physics steps).
+    ``cross_check``: also compute A independently (continuous: own step FD vs
+    mjd_transitionFD; sampled: the semi-analytic augmented matrix of the python reference vs
+    the FD of the scenario's own period map); None = True.
     Raises ScenarioError for a scenario that cannot run.
     """
     t0 = time.perf_counter()
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario, overrides)
-    if scenario.controller.mode == "sampled":
-        # The sampled period map is built from the Python reference law (its Jacobians and
-        # the plant's ctrl input matrix), which the compiled law equals to round-off.
-        scenario = dataclasses.replace(
-            scenario, controller=dataclasses.replace(scenario.controller, backend="python")
-        )
+    scenario = mean_loop(scenario)
     setup = setup_run(scenario)
     model = setup.scene.model
     h = float(model.opt.timestep)
@@ -84,38 +90,24 @@ def linearize(
         queue, sensor_states = 0, 0
     else:
         method = "sampled-augmented"
-        assert isinstance(setup.stepper, SampledStepper)  # mode == "sampled"
-        P, D = setup.stepper.period_steps, setup.stepper.delay_steps
+        stepper = setup.stepper
+        assert isinstance(stepper, (SampledStepper, CompiledStepper))  # mode == "sampled"
+        P, D = stepper.period_steps, stepper.delay_steps
         chain = SensorChain.of(setup)
-        mats = []
-        for k in (1.0, 2.0):
-            e, e_u = k * eps, k * FD_EPS_INPUT
-            K_x, K_w, H = law_jacobians(setup, base, e, e_u)
-            if not chain.dim:
-                K_x = K_x + K_w @ chain.D @ H  # the law sees the true wrench
-            with control_callback(None):
-                if _is_rk4(model):
-                    A_s, B_s = step_jacobians_fd(model, base, e, with_ctrl=True, eps_u=e_u)
-                else:
-                    A_s, B_s = _transition_fd(model, base, e, True, e_u)
-            assert B_s is not None  # with_ctrl: the input Jacobian is computed
-            mats.append(
-                sampled_period_matrix(
-                    A_s, B_s, K_x, P, D, K_w=K_w, H=H, chain=chain if chain.dim else None
-                )
-            )
-        A, A2 = mats
-        queue = _queue_layout(P, D)[0]
-        sensor_states = chain.dim
-        cost = 2 * A.shape[0] * P
-        if cross_check or (cross_check is None and cost <= CROSS_CHECK_MAX_STEPS):
-            with control_callback(None):
-                nx = 2 * model.nv + model.na
-                steps = np.full(A.shape[0], FD_EPS_INPUT)
-                steps[:nx] = eps
-                A_direct = _fd_of_map(sampled_period_map(setup, base, chain), steps)
-            check = float(np.max(np.abs(A - A_direct)) / np.max(np.abs(A)))
-            check_method = "direct central FD of the augmented period map (same eps)"
+        queue, sensor_states = queue_length(P, D), chain.dim
+        with control_callback(None):
+            f, _ = sampled_period_map(setup, base)
+            nx = 2 * model.nv + model.na
+            steps = np.full(nx + queue * model.nu + sensor_states, FD_EPS_INPUT)
+            steps[:nx] = eps
+            A, A2 = _fd_of_map(f, steps), _fd_of_map(f, 2 * steps)
+        if cross_check is None or cross_check:
+            # the semi-analytic matrix of the python reference (its plant has ctrl inputs)
+            ref = setup if setup.backend == "python" else setup_run(_on_python(scenario))
+            ref_base = base if ref is setup else _rest_data(ref, eq.qpos)
+            A_semi = semi_analytic_matrix(ref, ref_base, eps, FD_EPS_INPUT)
+            check = float(np.max(np.abs(A - A_semi)) / np.max(np.abs(A)))
+            check_method = "semi-analytic augmented matrix of the python reference (same eps)"
     T = P * h
     A_norm = float(np.linalg.norm(A, 2))
     dA = float(np.linalg.norm(A - A2, 2))

@@ -17,7 +17,7 @@ from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.kinematics import solve_site_pose
 from dualarm_sim.linearize.results import Equilibrium
 from dualarm_sim.linearize.state import _dof_names, _qpos_diff, _tangent, _tool_jacobian
-from dualarm_sim.native.backend import write_setpoint
+from dualarm_sim.native.backend import CompiledStepper, write_setpoint
 from dualarm_sim.rotation import rotation_vector
 
 NEWTON_EPS = 1e-6  # [rad] central-difference step of d qacc / d q
@@ -75,6 +75,16 @@ def _blend(sp0: Setpoint, sp1: Setpoint, lam: float) -> Setpoint:
     )
 
 
+def _forward(setup: RunSetup, data: mujoco.MjData) -> None:
+    """mj_forward with the law evaluated at ``data``'s state. A sampled compiled law holds its
+    output between samples (plugin state), so its memory is forgotten first: the forward pass
+    then samples afresh, and at rest the sample is the law's (queue and sensor chain primed
+    with the rest values, so its sensor chain passes the true wrench)."""
+    if isinstance(setup.stepper, CompiledStepper):
+        setup.stepper.restart(data)
+    mujoco.mj_forward(setup.scene.model, data)
+
+
 @dataclass
 class _Newton:
     q: np.ndarray
@@ -98,7 +108,7 @@ def _newton(
         data.qpos[:] = x
         data.qvel[:] = 0.0
         data.act[:] = act0
-        mujoco.mj_forward(model, data)
+        _forward(setup, data)
         return data.qacc.copy()
 
     def jacobian(x: np.ndarray) -> np.ndarray:
@@ -189,11 +199,11 @@ def find_equilibrium(setup: RunSetup, q_start: np.ndarray | None = None) -> Equi
             cols = []
             for sign in (1.0, -1.0):
                 data.qpos[:] = _tangent(model, q, sign * e)
-                mujoco.mj_forward(model, data)
+                _forward(setup, data)
                 cols.append(data.qacc.copy())
             J[:, i] = (cols[0] - cols[1]) / (2 * NEWTON_EPS)
         data.qpos[:] = q
-        mujoco.mj_forward(model, data)
+        _forward(setup, data)
         sat = saturation(model, data, scene)
     names = _dof_names(model)
     sv = np.linalg.svd(J, compute_uv=False)
@@ -224,5 +234,5 @@ def _rest_data(setup: RunSetup, q: np.ndarray) -> mujoco.MjData:
     data.act[:] = setup.data.act
     write_setpoint(model, data, setup.controller.setpoint)
     with control_callback(setup.controller):
-        mujoco.mj_forward(model, data)  # ctrl = the law at rest (continuous mode uses it)
+        _forward(setup, data)  # ctrl = the law at rest (continuous mode uses it)
     return data

@@ -4,16 +4,23 @@ docstring, "sampled")."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from dualarm_sim.build import RunSetup
-from dualarm_sim.controllers.execution import SampledStepper
-from dualarm_sim.linearize.jacobians import FD_EPS, FD_EPS_INPUT
+from dualarm_sim.controllers.execution import SampledStepper, control_callback
+from dualarm_sim.linearize.jacobians import (
+    FD_EPS,
+    FD_EPS_INPUT,
+    _is_rk4,
+    _transition_fd,
+    step_jacobians_fd,
+)
 from dualarm_sim.linearize.state import _qpos_diff, _state_spec, _tangent
+from dualarm_sim.native.backend import CompiledStepper
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,15 +41,14 @@ class SensorChain:
 
     @classmethod
     def of(cls, setup: RunSetup) -> SensorChain:
-        sensor = getattr(setup.stepper, "sensor", None)
-        if sensor is None:
+        params = getattr(setup.stepper, "sensor_params", None)
+        if params is None:
             return cls(np.zeros((0, 0)), np.zeros((0, 6)), np.zeros((6, 0)), np.eye(6))
-        a, b, c, d = sensor.params.state_space()
+        a, b, c, d = params.state_space()
         eye = np.eye(6)
-        p = sensor.params
         return cls(
             np.kron(eye, a), np.kron(eye, b), np.kron(eye, c), np.kron(eye, d),
-            noise=bool(p.noise_N or p.noise_Nm),
+            noise=bool(params.noise_N or params.noise_Nm),
         )  # fmt: skip
 
     def rest(self, F_s: np.ndarray) -> np.ndarray:
@@ -170,58 +176,72 @@ def sampled_period_matrix(
     return M
 
 
-def sampled_period_step(
-    setup: RunSetup,
-    data: mujoco.MjData,
-    s: np.ndarray,
-    queue: Sequence[np.ndarray],
-    chain: SensorChain,
-) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Advance ``data`` in place over one control period of the sampled loop (no callback
-    may be installed): sample the law through the chain (state ``s``), apply the queued
-    ctrl vectors ``queue`` = [u_{j-L}, ..., u_{j-1}] on the schedule of `SampledStepper`,
-    integrate P steps. Returns (s', queue')."""
+def semi_analytic_matrix(
+    setup: RunSetup, base: mujoco.MjData, eps: float, eps_u: float
+) -> np.ndarray:
+    """`sampled_period_matrix` at ``base`` (python backend: its plant has ctrl inputs), from
+    the per-step Jacobians (mjd_transitionFD; own FD for RK4) and `law_jacobians`."""
     model = setup.scene.model
-    assert isinstance(setup.stepper, SampledStepper)  # only sampled loops have a period map
-    P, D = setup.stepper.period_steps, setup.stepper.delay_steps
-    _, src = _queue_layout(P, D)
-    u_new, F_s = _law_ctrl(setup, data, lambda F: chain.C @ s + chain.D @ F)
-    E = [*queue, u_new]
-    for i in range(P):
-        data.ctrl[:] = E[src[i]]
-        mujoco.mj_step(model, data)
-    return chain.A @ s + chain.B @ F_s, E[1:]
+    stepper = setup.stepper
+    assert isinstance(stepper, SampledStepper)  # python and sampled
+    chain = SensorChain.of(setup)
+    K_x, K_w, H = law_jacobians(setup, base, eps, eps_u)
+    if not chain.dim:
+        K_x = K_x + K_w @ chain.D @ H  # the law sees the true wrench
+    with control_callback(None):
+        if _is_rk4(model):
+            A_s, B_s = step_jacobians_fd(model, base, eps, with_ctrl=True, eps_u=eps_u)
+        else:
+            A_s, B_s = _transition_fd(model, base, eps, True, eps_u)
+    assert B_s is not None  # with_ctrl: the input Jacobian is computed
+    return sampled_period_matrix(
+        A_s, B_s, K_x, stepper.period_steps, stepper.delay_steps, K_w=K_w, H=H,
+        chain=chain if chain.dim else None,
+    )  # fmt: skip
 
 
 def sampled_period_map(
-    setup: RunSetup, base: mujoco.MjData, chain: SensorChain
-) -> Callable[[np.ndarray], np.ndarray]:
-    """The nonlinear augmented period map z -> z' about the rest state ``base`` (z = [dx
-    (tangent dq, dqd, dact), ds, du_{j-L}, ..., du_{j-1}], deviations from the rest values)."""
+    setup: RunSetup, base: mujoco.MjData
+) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray]:
+    """The nonlinear augmented period map z -> z' of the scenario's own digital controller
+    (``setup.stepper``, either backend; no callback may be installed) about the rest state
+    ``base``, and the rest memory m0 it is taken about. z = [dx (tangent dq, dqd, dact), dm]:
+    deviations of the state and of the controller's memory (controllers/execution.py: the
+    ctrl vectors on their way, then the sensor chain's state) from their rest values. The
+    map sets both into an MjData before sample boundary k0 (the first with a full queue),
+    calls the stepper for one period (P physics steps) and reads both back. m0 is the memory
+    after k0 steps from ``base`` (the first sample primes queue and chain with the rest
+    values, execution.py; the state stays at rest up to the equilibrium's residual)."""
     model = setup.scene.model
-    nv, na, nu = model.nv, model.na, model.nu
-    nx, ns = 2 * nv + na, chain.dim
-    assert isinstance(setup.stepper, SampledStepper)  # only sampled loops have a period map
-    L, _ = _queue_layout(setup.stepper.period_steps, setup.stepper.delay_steps)
+    stepper = setup.stepper
+    if not isinstance(stepper, (SampledStepper, CompiledStepper)) or stepper.mode != "sampled":
+        raise ValueError("only a sampled loop has a period map")
+    P = stepper.period_steps
+    k0 = P * (stepper.delay_steps // P + 1)  # the first boundary with a full queue
     spec = _state_spec()
     state = np.empty(mujoco.mj_stateSize(model, spec))
     mujoco.mj_getState(model, base, state, spec)
-    u0, q0 = base.ctrl.copy(), base.qpos.copy()
+    q0 = base.qpos.copy()
     d = mujoco.MjData(model)
     mujoco.mj_setState(model, d, state, spec)
-    s0 = chain.rest(_law_ctrl(setup, d)[1])
+    stepper.restart(d)
+    for k in range(k0):
+        stepper.step(model, d, k)
+    m0 = stepper.memory(d)
 
     def f(z: np.ndarray) -> np.ndarray:
         mujoco.mj_setState(model, d, state, spec)
+        nv, na = model.nv, model.na
         mujoco.mj_integratePos(model, d.qpos, z[:nv], 1.0)
         d.qvel[:] += z[nv : 2 * nv]
-        d.act[:] += z[2 * nv : nx]
-        queue = [u0 + z[nx + ns + a * nu : nx + ns + (a + 1) * nu] for a in range(L)]
-        s, queue = sampled_period_step(setup, d, s0 + z[nx : nx + ns], queue, chain)
-        out = [_qpos_diff(model, q0, d.qpos), d.qvel.copy(), d.act.copy(), s - s0]
-        return np.concatenate(out + [u - u0 for u in queue])
+        d.act[:] += z[2 * nv : 2 * nv + na]
+        stepper.set_memory(d, k0, m0 + z[2 * nv + na :])
+        for k in range(k0, k0 + P):
+            stepper.step(model, d, k)
+        out = [_qpos_diff(model, q0, d.qpos), d.qvel.copy(), d.act.copy()]
+        return np.concatenate([*out, stepper.memory(d) - m0])
 
-    return f
+    return f, m0
 
 
 def _fd_of_map(f: Callable[[np.ndarray], np.ndarray], eps: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from dualarm_sim.controllers.base import Controller
-from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.controllers.execution import control_callback, queue_length
 from dualarm_sim.controllers.position_force import PositionForce
 from dualarm_sim.controllers.position_position import PositionPosition
 from dualarm_sim.controllers.references import Setpoint
@@ -182,10 +182,13 @@ class CompiledStepper:
         model: mujoco.MjModel,
         *,
         sampled: tuple[int, int] | None = None,
+        sensor: SensorParams | None = None,
     ) -> None:
         self.controller = controller
         self.mode = "continuous" if sampled is None else "sampled"
         self.period_steps, self.delay_steps = (1, 0) if sampled is None else sampled
+        self.sensor_params = sensor if sensor is not None and sensor.active else None
+        """The sensor chain the plugin was configured with (sampled), None = none."""
         instance = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE_NAME)
         if instance < 0:
             raise ValueError(f"the model has no plugin instance {INSTANCE_NAME!r}")
@@ -194,6 +197,86 @@ class CompiledStepper:
         end = adr + int(model.plugin_statenum[instance])
         self._seen = slice(end - 6, end)  # sampled: the last six numbers (law_plugin.c)
         self._written: Setpoint | None = None
+        self._layout = _sampled_layout(model, adr, end, self) if sampled is not None else {}
+        # actuators the plugin drives (ctrl index) and the dof each writes (law_plugin.c)
+        acts = [
+            a
+            for a in range(model.nu)
+            if model.actuator_plugin[a] == instance
+            and model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
+        ]
+        self._acts = np.array(acts, dtype=int)
+        self._dofs = np.array(
+            [model.jnt_dofadr[model.actuator_trnid[a, 0]] for a in acts], dtype=int
+        )
+
+    def memory(self, data: mujoco.MjData) -> np.ndarray:
+        """Sampled: the digital controller's memory read from the plugin state, the layout of
+        `SampledStepper.memory` (controllers/execution.py), at a sample boundary after the
+        first period; the plugin's torques are given as the ctrl vectors (nu,) its actuators
+        stand for (other entries: ``data.ctrl``)."""
+        o, st = self._layout, data.plugin_state
+        P, D = self.period_steps, self.delay_steps
+        head, count = int(st[o["qhead"]]), int(st[o["qcount"]])
+        if count != D // P or st[o["flag"]] or int(st[o["k"]]) % P or not st[o["k"]]:
+            raise ValueError("the memory is read at a sample boundary after the first period")
+        width, nv = 1 + data.qvel.size, data.qvel.size
+        held = [self._as_ctrl(data, st[o["held"] : o["held"] + nv])] if D % P else []
+        slots = [o["queue"] + width * ((head + i) % o["nqueue"]) for i in range(count)]
+        queued = [self._as_ctrl(data, st[a + 1 : a + width]) for a in slots]
+        return np.concatenate([self._chain_state(st), *held, *queued])
+
+    def set_memory(self, data: mujoco.MjData, k: int, memory: np.ndarray) -> None:
+        """Make ``memory`` (layout of `memory`) the plugin's before step ``k`` (a positive
+        multiple of period_steps): its step counter is set to k, this step not yet sampled."""
+        o, st = self._layout, data.plugin_state
+        P, D, nu, nv = self.period_steps, self.delay_steps, data.ctrl.size, data.qvel.size
+        if k <= 0 or k % P:
+            raise ValueError(f"k must be a positive multiple of {P}, got {k}")
+        sp = self.sensor_params
+        L, ns = queue_length(P, D), sp.state_dim if sp is not None else 0
+        u = [memory[ns + a * nu : ns + (a + 1) * nu] for a in range(L)]
+        st[o["k"]], st[o["flag"]] = k, 0.0
+        if D % P:
+            st[o["held"] + self._dofs] = u[0][self._acts]
+            u = u[1:]
+        n, width = len(u), 1 + nv
+        st[o["qhead"]], st[o["qcount"]] = 0.0, n
+        for a, ua in enumerate(u):
+            slot = o["queue"] + width * a
+            st[slot] = k - (n - a) * P + D  # due step of sample k - (n - a) P
+            st[slot + 1 + self._dofs] = ua[self._acts]
+        if sp is not None:
+            d = sp.delay_samples
+            lags = memory[:ns].reshape(6, max(d, 1))
+            st[o["primed"]] = 1.0
+            st[o["y"] : o["y"] + 6] = lags[:, 0]  # y[n-1]
+            st[o["fhead"]] = 0.0
+            for i in range(d):  # ring from its head: oldest first
+                st[o["fifo"] + 6 * i : o["fifo"] + 6 * (i + 1)] = lags[:, d - 1 - i]
+
+    def restart(self, data: mujoco.MjData) -> None:
+        """Sampled: forget the digital controller's memory in ``data`` (as mj_resetData does,
+        keeping the setpoint and any external wrench): its next forward pass samples as step
+        0, from the state it is given, and primes the queue and the sensor chain with it."""
+        if self.mode == "sampled":
+            data.plugin_state[self._layout["k"] : self._seen.stop] = 0.0
+
+    def _chain_state(self, st: np.ndarray) -> np.ndarray:
+        if self.sensor_params is None:
+            return np.zeros(0)
+        o, d = self._layout, self.sensor_params.delay_samples
+        if not d:
+            return st[o["y"] : o["y"] + 6].copy()
+        head = int(st[o["fhead"]])  # oldest sample of the ring
+        newest_first = [(head - 1 - lag) % d for lag in range(d)]
+        lags = [st[o["fifo"] + 6 * i : o["fifo"] + 6 * (i + 1)] for i in newest_first]
+        return np.stack(lags, axis=1).reshape(-1)
+
+    def _as_ctrl(self, data: mujoco.MjData, tau: np.ndarray) -> np.ndarray:
+        u = data.ctrl.copy()
+        u[self._acts] = tau[self._dofs]
+        return u
 
     def seen(self, data: mujoco.MjData) -> np.ndarray:
         """Sampled mode: the wrench (6,) [N, N m] the law acted on at the latest sample (after
@@ -221,6 +304,31 @@ class CompiledStepper:
         if k == 0 or self.controller.setpoint is not self._written:
             self.write_setpoint(data, self.controller.setpoint)
         mujoco.mj_step(model, data)
+
+
+def _sampled_layout(
+    model: mujoco.MjModel, adr: int, end: int, stepper: CompiledStepper
+) -> dict[str, int]:
+    """Absolute plugin_state offsets of the digital controller's memory, as law_plugin.c's
+    read_config lays it out after the setpoint (and the external follower wrench, if any).
+    Raises ValueError if the plugin's state size disagrees (a changed C layout)."""
+    nv, P, D = model.nv, stepper.period_steps, stepper.delay_steps
+    sp = stepper.sensor_params
+    d = sp.delay_samples if sp is not None else 0
+    nqueue = D // P + 2
+    size = 2 + nv + 2 + nqueue * (1 + nv) + 1 + 6 + 1 + 6 * d + 1 + 6
+    extra = end - adr - SETPOINT_SIZE - size  # 6 with an external follower wrench
+    if extra not in (0, 6):
+        raise ValueError("the law plugin's state layout differs from native/backend.py's")
+    o = adr + SETPOINT_SIZE + extra
+    out = {"nqueue": nqueue}
+    for key, n in (
+        ("k", 1), ("flag", 1), ("held", nv), ("qhead", 1), ("qcount", 1),
+        ("queue", nqueue * (1 + nv)), ("primed", 1), ("y", 6), ("fhead", 1), ("fifo", 6 * d),
+    ):  # fmt: skip
+        out[key] = o
+        o += n
+    return out
 
 
 def actuation_scratch(
