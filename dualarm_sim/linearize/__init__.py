@@ -45,15 +45,22 @@ Jacobian ``A`` (state ``dx = [dq (nv, tangent), dqd (nv), act (na)]``, mjd_trans
       augmentation; augmenting per physics step gives the same eigenvalues plus zeros. ``s``
       is the sensor chain's state (controllers/sensing.py: first-order filter and sensor delay,
       clocked at the control rate, LTI by design; `SensorChain`); its noise is left out (the
-      linearisation is of the mean loop). ``A`` is assembled exactly from the per-step
-      Jacobians at the equilibrium (every step of a period starts from the same fixed point
-      with the same held ctrl): ``(A_s, B_s)`` from mjd_transitionFD with no callback (own FD
-      for RK4), and the law's Jacobians (central FD of `Controller.evaluate` with the wrench
-      it sees pinned or perturbed): ``x' = A_s^P x + sum_i A_s^(P-1-i) B_s u_applied(i)``.
-      Cross-check: central FD of the whole augmented period map, stepping the physics and
-      re-evaluating the law (`sampled_period_map`): 2e-10 of max|A| (sampled_delay), 3e-12
-      (realistic_sensor). `sampled_period_step` reproduces `SampledStepper` bit for bit
-      (tests/test_linearize.py).
+      linearisation is of the mean loop: `mean_loop` zeroes it). The map is the scenario's
+      own digital controller, on either backend (`sampled_period_map`): the stepper's memory
+      (`SampledStepper.memory` / `CompiledStepper.memory`, controllers/execution.py: the
+      sensor chain's state, then the L ctrl vectors on their way; the same layout for the
+      Python objects and for the plugin state) and the mjData state are set before a sample
+      boundary, the stepper steps P times, both are read back. The rest memory is what the
+      stepper holds after the first full queue from the rest state. ``A`` is the central FD
+      of that map. Cross-check: the same matrix assembled exactly from the per-step
+      Jacobians at the equilibrium of the python reference (`semi_analytic_matrix`: every
+      step of a period starts from the same fixed point with the same held ctrl): ``(A_s,
+      B_s)`` from mjd_transitionFD with no callback (own FD for RK4), and the law's
+      Jacobians (central FD of `Controller.evaluate` with the wrench it sees pinned or
+      perturbed): ``x' = A_s^P x + sum_i A_s^(P-1-i) B_s u_applied(i)``. They agree to
+      2e-10 of max|A| (sampled_delay, either backend), 3e-12 (realistic_sensor); the FD's
+      own error (A(eps) - A(2 eps)) is 3e-10 of ||A||. Cost: 4 n P physics steps for n
+      augmented states (sampled_delay: 36 states, 8 steps per period, 0.1-0.2 s).
     FD steps: 1e-6 for states (rad, rad/s); 1e-3 N m for ctrl and 1e-3 N for the sensed wrench,
     inputs the map is (nearly) linear in, where 1e-6 would leave 2e-10 of round-off in B that
     the PF law's gain (~2e3) amplifies to 1e-7 in B K.
@@ -100,7 +107,9 @@ the run", not errors of either: `Simulated.outcome` names them ("saturated-oscil
 "growing") and `agrees_outcome` counts them as lost, which agrees on every case above.
 
 Runtime (2 cores at load ~2, 12 dof): setup_run 15-30 ms, Newton 2-25 ms, A at two FD steps
-5-40 ms, the cross-check 0-30 ms: 45-75 ms per shipped scenario, best of 3.
+5-40 ms, the cross-check 0-30 ms: 45-75 ms per shipped scenario, best of 3. Sampled, since
+the map steps the real stepper (4 n P steps: 1152 for sampled_delay): 65-165 ms per shipped
+sampled scenario on either backend, best of 3 (measured at load ~6).
 
 Layout: `results` (Mode, Equilibrium, Linearization), `state` (state conventions, labels, tool
 Jacobian), `equilibrium` (find_equilibrium), `jacobians` (one-step maps: own FD and

@@ -21,8 +21,8 @@ METHODS = {
     "transitionFD": "mjd_transitionFD with the controller as control callback (continuous)",
     "step-FD": "own central FD of mj_step with the controller as control callback "
     "(continuous; mjd_transitionFD refuses RK4)",
-    "sampled-augmented": "per-period map of the zero-order hold with the delay FIFO in the "
-    "state, composed from per-step Jacobians and the law Jacobian",
+    "sampled-augmented": "central FD of the per-period map of the digital controller (the "
+    "scenario's own stepper), its output queue and sensor chain in the state",
 }
 
 

@@ -197,7 +197,8 @@ class CompiledStepper:
         end = adr + int(model.plugin_statenum[instance])
         self._seen = slice(end - 6, end)  # sampled: the last six numbers (law_plugin.c)
         self._written: Setpoint | None = None
-        self._layout = _sampled_layout(model, adr, end, self) if sampled is not None else {}
+        self._bounds = (model.nv, adr, end)
+        self._layout_cache: dict[str, int] | None = None
         # actuators the plugin drives (ctrl index) and the dof each writes (law_plugin.c)
         acts = [
             a
@@ -209,6 +210,15 @@ class CompiledStepper:
         self._dofs = np.array(
             [model.jnt_dofadr[model.actuator_trnid[a, 0]] for a in acts], dtype=int
         )
+
+    @property
+    def _layout(self) -> dict[str, int]:
+        # computed when first needed, so a changed C layout fails the memory's users only
+        if self.mode != "sampled":
+            raise ValueError("only a sampled compiled stepper has a digital controller memory")
+        if self._layout_cache is None:
+            self._layout_cache = _sampled_layout(*self._bounds, self)
+        return self._layout_cache
 
     def memory(self, data: mujoco.MjData) -> np.ndarray:
         """Sampled: the digital controller's memory read from the plugin state, the layout of
@@ -306,13 +316,12 @@ class CompiledStepper:
         mujoco.mj_step(model, data)
 
 
-def _sampled_layout(
-    model: mujoco.MjModel, adr: int, end: int, stepper: CompiledStepper
-) -> dict[str, int]:
+def _sampled_layout(nv: int, adr: int, end: int, stepper: CompiledStepper) -> dict[str, int]:
     """Absolute plugin_state offsets of the digital controller's memory, as law_plugin.c's
-    read_config lays it out after the setpoint (and the external follower wrench, if any).
-    Raises ValueError if the plugin's state size disagrees (a changed C layout)."""
-    nv, P, D = model.nv, stepper.period_steps, stepper.delay_steps
+    read_config lays it out after the setpoint (and the external follower wrench, if any),
+    for a plugin instance at [adr, end). Raises ValueError if the plugin's state size
+    disagrees (a changed C layout)."""
+    P, D = stepper.period_steps, stepper.delay_steps
     sp = stepper.sensor_params
     d = sp.delay_samples if sp is not None else 0
     nqueue = D // P + 2
