@@ -19,6 +19,8 @@ from dualarm_sim import cli
 from dualarm_sim.build import setup_run
 from dualarm_sim.controllers.execution import control_callback
 from dualarm_sim.linearize import (
+    SensorChain,
+    _law_ctrl,
     _rest_data,
     _transition_fd,
     agrees,
@@ -206,6 +208,30 @@ def test_controller_memory_is_the_same_on_both_backends() -> None:
         mem[b] = setup.stepper.memory(setup.data)
     scale = np.max(np.abs(mem["python"]))
     assert np.max(np.abs(mem["python"] - mem["compiled"])) <= 1e-9 * scale
+
+
+@pytest.mark.parametrize("backend", ["python", "compiled"])
+def test_period_map_rests_at_the_equilibrium(backend: str) -> None:
+    """The map is taken about a fixed point: its rest memory (what the stepper holds after
+    priming at the rest state) is the law's rest output and the chain at the rest wrench, and
+    f(0) = 0. Measured: |f(0)| 4e-15 (the equilibrium's qacc residual ~4e-12 rad/s^2 over one
+    1 ms period), memory exact; tolerances 1e-12 (state, rad and rad/s) and 1e-9 of the
+    memory's scale (the two backends' law outputs differ at round-off)."""
+    over = ["controller.delay_ms=1.0", f"controller.backend={backend}"]  # chain + queue
+    setup = setup_run(mean_loop(load_scenario("realistic_sensor", over)))
+    eq = find_equilibrium(setup)
+    base = _rest_data(setup, eq.qpos)
+    with control_callback(None):
+        f, m0 = sampled_period_map(setup, base)
+        z = f(np.zeros(2 * setup.scene.model.nv + m0.size))
+    nx = 2 * setup.scene.model.nv
+    u0, F0 = _law_ctrl(setup, _rest_data(setup, eq.qpos))
+    chain = SensorChain.of(setup)
+    assert chain.dim == 6 and m0.size == 6 + setup.scene.model.nu  # L = 1
+    scale = max(1.0, float(np.max(np.abs(m0))))
+    assert np.max(np.abs(m0 - np.concatenate([chain.rest(F0), u0]))) <= 1e-9 * scale
+    assert np.max(np.abs(z[:nx])) <= 1e-12
+    assert np.max(np.abs(z[nx:])) <= 1e-9 * scale
 
 
 # ------------------------------------------------------------- modes vs real motion

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 
 from dualarm_sim.build import RunSetup
-from dualarm_sim.controllers.execution import SampledStepper, control_callback
+from dualarm_sim.controllers.execution import SampledStepper, control_callback, queue_length
 from dualarm_sim.linearize.jacobians import (
     FD_EPS,
     FD_EPS_INPUT,
@@ -115,7 +115,7 @@ def law_jacobians(
 def _queue_layout(period: int, delay: int) -> tuple[int, list[int]]:
     """(L, src) for one period: L = ceil(D/P) queued ctrl vectors; src[i] = index, in
     E = [u_{j-L}, ..., u_{j-1}, u_j (the new sample)], of the ctrl applied at step i."""
-    L = -(-delay // period)
+    L = queue_length(period, delay)
     r = delay % period
     if r == 0:
         return L, [0] * period
