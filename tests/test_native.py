@@ -331,6 +331,7 @@ def test_linearize_gives_the_same_verdict_on_both_backends(name: str) -> None:
         for b in ("python", "compiled")
     }
     assert lin["python"].verdict == lin["compiled"].verdict
+    assert [lin[b].info["backend"] for b in ("python", "compiled")] == ["python", "compiled"]
     if lin["compiled"].method == "sampled-augmented":
         # the compiled map's FD against the python reference's semi-analytic matrix
         # (measured 2e-10 sampled_delay, 3e-12 realistic_sensor; the FD's own error ~3e-10)

@@ -143,6 +143,7 @@ def linearize(
             "strategy": scenario.controller.strategy,
             "mode": scenario.controller.mode,
             "integrator": scenario.model.integrator,
+            "backend": setup.backend,
             **versions(),
         },
     )

@@ -57,7 +57,7 @@ def print_report(lin: Linearization, n_modes: int = 8, out: Any = None) -> None:
         eq_txt = "[bold red]NOT found[/] (Newton did not converge: linearised at its last iterate)"
     rows = [
         ("scenario", f"{lin.scenario} ({lin.info['strategy']}, {lin.info['mode']}, "
-         f"{lin.info['integrator']})"),
+         f"{lin.info['integrator']}, {lin.info['backend']} backend)"),
         ("method", f"{lin.method}: {METHODS[lin.method]}"),
         ("period T", f"{lin.period_s:.6g} s = {lin.period_steps} x {lin.timestep_s:g} s"
          + (f", output delay {lin.delay_steps} steps" if per == "period" else "")),
@@ -168,7 +168,7 @@ def add_linearize_parser(sub: Any) -> argparse.ArgumentParser:
         help="also run the scenario (its duration, or SECONDS) and compare the outcome",
     )  # fmt: skip
     p.add_argument(
-        "--no-cross-check", action="store_true", help="skip the independent FD cross-check"
+        "--no-cross-check", action="store_true", help="skip the independent cross-check of A"
     )
     p.set_defaults(func=cmd_linearize)
     return p
