@@ -281,6 +281,7 @@ def _modal_ratio(lin, setup, base, steps: int, mode: str) -> tuple[complex, comp
         ("pf_hold", [], "slowest", 300),  # RK4, own FD
         ("pp_hold", stiff("pp", 5e6), "dangerous", 12),  # the flip mode, lambda = -2.74
         ("sampled_delay", [], "slowest", 100),  # augmented: D = P
+        ("sampled_delay", ["controller.backend=python"], "slowest", 100),  # python stepper
         ("pp_hold", [EULER, SAMPLED, "controller.rate_hz=100", "controller.delay_ms=25"],
          "dangerous", 20),  # unstable, D = 2.5 P
         ("realistic_sensor", [], "slowest", 100),  # sensor filter + delay in the state
@@ -291,7 +292,8 @@ def test_eigenvalue_is_the_motion_of_a_small_perturbation(
 ) -> None:
     """The modal coordinate c of a small perturbation is multiplied by lambda per period in
     the real closed loop: c_N / c_0 = lambda^N. Measured: 8e-8 (Euler), 3e-7 (RK4), 2e-6 (the
-    flip mode, amplified 1.8e5-fold); tolerance 2e-5."""
+    flip mode, amplified 1.8e5-fold), sampled 5e-7..7e-6 (either backend; the unstable
+    delayed loop's mode grows 2.7e2-fold over 20 periods); tolerance 2e-5."""
     scenario = mean_loop(load_scenario(name, overrides))  # noise off, as linearize
     lin = linearize(scenario, cross_check=False)
     setup = setup_run(scenario)
