@@ -293,7 +293,7 @@ def test_eigenvalue_is_the_motion_of_a_small_perturbation(
     """The modal coordinate c of a small perturbation is multiplied by lambda per period in
     the real closed loop: c_N / c_0 = lambda^N. Measured: 8e-8 (Euler), 3e-7 (RK4), 2e-6 (the
     flip mode, amplified 1.8e5-fold), sampled 5e-7..7e-6 (either backend; the unstable
-    delayed loop's mode grows 2.7e2-fold over 20 periods); tolerance 2e-5."""
+    delayed loop's mode grows 25-fold over 20 periods); tolerance 2e-5."""
     scenario = mean_loop(load_scenario(name, overrides))  # noise off, as linearize
     lin = linearize(scenario, cross_check=False)
     setup = setup_run(scenario)
