@@ -177,8 +177,9 @@ def run(
                 "/monitor": monitor.monitor_rows(rows),
                 "/control": control_rows(setup, monitor, rows),
             }
-            for i, j in enumerate(rows):
-                recorder.append(round(j * h * 1e9), {t: v[i] for t, v in topics.items()})
+            # the same nanosecond grid as round(j * h * 1e9) per step
+            t_ns = np.rint(np.arange(rows.start, rows.stop) * h * 1e9).astype(np.int64)
+            recorder.append_block(t_ns, topics)
 
     status, reason, diverged_at, steps = "completed", None, None, 0
     stepper = setup.stepper

@@ -65,7 +65,7 @@ def make_recorder(
     mcap = record.mcap if mcap is None else mcap
     sinks: list = []
     if mcap:
-        sinks.append(McapSink(run_dir / "run.mcap"))
+        sinks.append(McapSink(run_dir / "run.mcap", threaded=True))  # encoded off the loop
     if rerun == "save":
         sinks.append(RerunSink(mode="save", path=run_dir / "run.rrd"))
     elif rerun == "spawn":

@@ -236,6 +236,85 @@ def test_recorder_blocks_poses_and_errors(header: RunHeader) -> None:
     assert failing.status.startswith("error: RuntimeError")
 
 
+def test_append_block_gives_the_blocks_of_per_row_appends(header: RunHeader) -> None:
+    """The runner hands over runs of rows of any length (`append_block`) at the points where
+    it used to loop over `append`; the sinks must get the same blocks, poses included, and bad
+    input is refused."""
+
+    class Collect:
+        def open(self, h: RunHeader) -> None:
+            self.blocks: list[Block] = []
+
+        def write_block(self, block: Block) -> None:
+            self.blocks.append(block)
+
+        def close(self, status: str) -> None:
+            pass
+
+    n, lead = 2345, 3
+    rows = synthetic(header, n)
+    poses = synthetic_poses(n, len(header.body_names))
+    per_row, bulk = Collect(), Collect()
+    rng = np.random.default_rng(5)
+    with (
+        Recorder(header, [per_row], block_steps=700, timestep=DT) as a,
+        Recorder(header, [bulk], block_steps=700, timestep=DT) as b,
+    ):
+        done = 0
+        for k in range(n + lead):
+            if k < n and a.pose_due(k * 1_000_000):
+                a.append_pose(k * 1_000_000, poses[k])
+                b.append_pose(k * 1_000_000, poses[k])
+            if k - lead + 1 - done >= int(rng.integers(1, 900)) or k == n + lead - 1:
+                stop = k - lead + 1  # pieces shorter and longer than a block
+                for i in range(done, stop):
+                    a.append(i * 1_000_000, {tp: rows[tp][i] for tp in rows})
+                t = np.arange(done, stop) * 1_000_000
+                b.append_block(t, {tp: rows[tp][done:stop] for tp in rows})
+                done = stop
+    assert [x.n_steps for x in bulk.blocks] == [700, 700, 700, 245]
+    assert [x.n_steps for x in per_row.blocks] == [700, 700, 700, 245]
+    for x, y in zip(per_row.blocks, bulk.blocks, strict=True):
+        np.testing.assert_array_equal(x.t_ns, y.t_ns)
+        np.testing.assert_array_equal(x.tf_t_ns, y.tf_t_ns)
+        assert np.array_equal(bits(x.tf_pose), bits(y.tf_pose))
+        for topic in rows:
+            assert np.array_equal(bits(x.topics[topic]), bits(y.topics[topic])), topic
+    got = np.concatenate([x.tf_t_ns for x in bulk.blocks])  # every pose once, none dropped
+    np.testing.assert_array_equal(got, np.arange(0, n, 10) * 1_000_000)
+
+    rec = Recorder(header, [Collect()], timestep=DT)
+    good = {t: np.zeros((2, header.topic_width(t))) for t in header.topics}
+    rec.append_block(np.array([0, 1]), good)
+    with pytest.raises(ValueError, match="increase"):
+        rec.append_block(np.array([1, 2]), good)
+    with pytest.raises(ValueError, match="increase"):
+        rec.append_block(np.array([5, 5]), good)
+    with pytest.raises(ValueError, match="shape"):
+        rec.append_block(np.array([7, 8]), {**good, "/monitor": np.zeros((1, 19))})
+    rec.close("ok")
+
+
+def test_threaded_mcap_sink_writes_the_same_run(header: RunHeader, tmp_path: Path) -> None:
+    """The writer-thread MCAP sink (what runs use) holds exactly what the synchronous one
+    does, and bounds its queue (the producer waits; nothing is dropped)."""
+    runs = {}
+    for threaded in (False, True):
+        path = tmp_path / f"threaded_{threaded}.mcap"
+        sink = McapSink(path, threaded=threaded, max_pending_blocks=1)
+        rows, poses = record(header, [sink], 2345, block_steps=300, pose_lead=3)
+        runs[threaded] = read_run(path, recover=False)
+        assert sink.n_steps == 2345 and sink._queue.maxsize == 1
+    a, b = runs[False], runs[True]
+    assert not b.recovered and b.status == "ok" and b.n_steps == 2345
+    np.testing.assert_array_equal(a.t_ns, b.t_ns)
+    np.testing.assert_array_equal(a.tf_t_ns, b.tf_t_ns)
+    assert np.array_equal(bits(b.tf_pose), bits(poses[::10]))
+    for topic in rows:
+        assert np.array_equal(bits(b.topics[topic]), bits(rows[topic])), topic
+        assert np.array_equal(bits(a.topics[topic]), bits(b.topics[topic])), topic
+
+
 # -- protobuf codec against google.protobuf -------------------------------------------------
 
 
@@ -398,6 +477,48 @@ def test_killed_writer_is_recovered_to_last_block(tmp_path: Path, header: RunHea
     assert "recovered" in result.summary()
     check = subprocess.run([*RERUN_CLI, "rrd", "verify", str(tmp_path / "killed.rrd")])
     assert check.returncode == 0
+
+
+_KILLED_THREADED_WRITER = """
+import sys, time
+sys.path.insert(0, {tests!r})
+import test_recording as T
+from dualarm_sim.recording import McapSink, Recorder
+h = T.make_header()
+rows = T.synthetic(h, {n_total})
+sink = McapSink({path!r}, threaded=True)
+rec = Recorder(h, [sink], block_steps={block}, timestep=T.DT)
+for i in range({n_total}):
+    rec.append(i * 1_000_000, {{t: rows[t][i] for t in rows}})
+deadline = time.monotonic() + 30
+while sink.n_steps < {n_flushed} and time.monotonic() < deadline:
+    time.sleep(0.01)  # the writer thread counts a block once it is flushed
+print("ready", sink.n_steps, flush=True)
+time.sleep(60)
+"""
+
+
+def test_killed_threaded_writer_keeps_every_flushed_block(
+    tmp_path: Path, header: RunHeader
+) -> None:
+    """kill -9 with the off-thread writer: every block the thread reported flushed is in the
+    file, an exact prefix (the thread flushes per block, as the synchronous sink does)."""
+    path, block, n_total = tmp_path / "killed.mcap", 500, 1750
+    script = _KILLED_THREADED_WRITER.format(
+        tests=str(Path(__file__).parent), n_total=n_total, path=str(path), block=block,
+        n_flushed=3 * block,
+    )  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().split() == ["ready", "1500"]
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    run = read_run(path)
+    assert run.recovered and run.status is None and run.n_steps == 3 * block
+    rows = synthetic(header, n_total)
+    for topic in rows:
+        assert np.array_equal(bits(run.topics[topic]), bits(rows[topic][: 3 * block]))
 
 
 def test_mcap_cut_mid_chunk_keeps_an_exact_prefix(live: dict, tmp_path: Path) -> None:

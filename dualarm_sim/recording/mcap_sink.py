@@ -15,12 +15,20 @@ Contents (all timestamps are integer nanoseconds of simulation time, log_time = 
 
 Written with foxglove-sdk's MCAP writer on a private `foxglove.Context` (measured ~0.6 us per
 message against 4 us for the pure-Python `mcap` writer), lz4 chunks, flushed after every block
-so that a killed run loses at most the block being written.
+so that a killed run loses at most the blocks not yet written.
+
+Blocks are encoded and written off the stepping thread: `write_block` puts the block on a
+bounded queue (the caller waits only when `max_pending_blocks` are pending, so memory stays
+bounded and no block is ever dropped) and a writer thread encodes, writes and flushes it.
+A kill -9 therefore loses at most the queued blocks plus the one being written; what was
+flushed stays a readable prefix. `close` drains the queue before the close record.
 """
 
 from __future__ import annotations
 
 import json
+import queue
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -147,13 +155,29 @@ class McapSink:
     Args:
         path: output file.
         overwrite: replace an existing file (default: refuse).
+        threaded: encode and write blocks on a writer thread (what runs use, `sinks.py`);
+            False (default) writes and flushes each block before `write_block` returns.
+        max_pending_blocks: bound of the writer queue [blocks].
     """
 
-    def __init__(self, path: str | Path, *, overwrite: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        overwrite: bool = False,
+        threaded: bool = False,
+        max_pending_blocks: int = 4,
+    ) -> None:
+        if max_pending_blocks < 1:
+            raise ValueError(f"max_pending_blocks must be >= 1, got {max_pending_blocks}")
         self.path = Path(path)
         self.overwrite = overwrite
+        self.threaded = threaded
         self.n_steps = 0
-        """Steps written so far."""
+        """Steps written and flushed so far."""
+        self._queue: queue.Queue[Block | None] = queue.Queue(maxsize=max_pending_blocks)
+        self._worker: threading.Thread | None = None
+        self._error: BaseException | None = None
         self._writer: foxglove.mcap.MCAPWriter | None = None
         self._channels: list[tuple[str, RowCodec, Callable[[bytes, int], None]]] = []
         self._all_channels: list[foxglove.Channel] = []
@@ -180,6 +204,9 @@ class McapSink:
             self._writer.close()
             self._writer = None
             raise
+        if self.threaded:
+            self._worker = threading.Thread(target=self._run, name="McapSink", daemon=True)
+            self._worker.start()
 
     def _write_preamble(self, header: RunHeader) -> None:
         """Metadata, attachments, channels, the scene; flushed so a killed run keeps them."""
@@ -236,9 +263,35 @@ class McapSink:
         w.flush()
 
     def write_block(self, block: Block) -> None:
-        """Encode the block (vectorised), write it in time order, flush."""
+        """Queue the block for the writer thread (or write it now if not `threaded`)."""
         if self._writer is None:
             raise RuntimeError("McapSink is not open")
+        self._raise_worker_error()
+        if self._worker is None:
+            self._write(block)
+        else:
+            self._queue.put(block)
+
+    def _raise_worker_error(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise RuntimeError("McapSink writer thread failed") from err
+
+    def _run(self) -> None:
+        while True:
+            block = self._queue.get()
+            if block is None:
+                return
+            if self._error is not None:
+                continue  # keep draining so that the producer never blocks
+            try:
+                self._write(block)
+            except BaseException as exc:  # re-raised on the caller's thread
+                self._error = exc
+
+    def _write(self, block: Block) -> None:
+        """Encode the block (vectorised), write it in time order, flush."""
+        assert self._writer is not None
         t = block.t_ns.tolist()
         encoded = [
             (log, codec.encode_block(block.topics[topic])) for topic, codec, log in self._channels
@@ -255,16 +308,23 @@ class McapSink:
                 log(msgs[i], t_i)
         for jj in range(j, k):
             tf_log(tf_msgs[jj], tf_t[jj])
-        self.n_steps += len(t)
         self._writer.flush()
+        self.n_steps += len(t)  # after the flush: these steps survive a kill
 
     def close(self, status: str) -> None:
         """Write the ``dualarm_close`` record and finish the file (summary, footer)."""
         if self._writer is None:
             return
+        if self._worker is not None:
+            self._queue.put(None)
+            self._worker.join()
+            self._worker = None
+        if self._error is not None:
+            status = f"error: writer thread: {self._error!r}" if status == "ok" else status
         self._writer.write_metadata(META_CLOSE, {"status": status, "n_steps": str(self.n_steps)})
         self._writer.close()
         self._writer = None
         for channel in self._all_channels:
             channel.close()
         self._all_channels.clear()
+        self._raise_worker_error()

@@ -1,10 +1,11 @@
 """`Recorder`: the per-step block buffer between the runner and the sinks.
 
-The hot path (`append`) is a copy of one float64 row per topic into a preallocated numpy
-buffer. Every `block_steps` steps the filled buffers become a `Block`, are handed to each
-sink's `write_block`, and fresh buffers are allocated (a sink may keep the block, e.g. to send
-it from a worker thread). Body poses are appended at the decimated rate `tf_rate_hz`; the runner
-asks `pose_due(t_ns)` each step and calls `append_pose` when it says so.
+The hot path is a copy into preallocated numpy buffers: `append_block` copies a run of
+consecutive steps (one slice per topic, what the runner hands over), `append` one row. Every
+`block_steps` steps the filled buffers become a `Block`, are handed to each sink's
+`write_block`, and fresh buffers are allocated (a sink may keep the block, e.g. to send it from
+a worker thread). Body poses are appended at the decimated rate `tf_rate_hz`; the runner asks
+`pose_due(t_ns)` each step and calls `append_pose` when it says so.
 """
 
 from __future__ import annotations
@@ -130,6 +131,41 @@ class Recorder:
         if self._n == self.block_steps:
             self._emit()
 
+    def append_block(self, t_ns: np.ndarray, rows: Mapping[str, np.ndarray]) -> None:
+        """Record consecutive physics steps at once; the blocks handed to the sinks are the
+        same as from one `append` per step.
+
+        Args:
+            t_ns: simulation times [ns], (n,) int64, strictly increasing (and after the last
+                step recorded).
+            rows: topic -> (n, row_width) float64, one entry per header topic.
+        """
+        t_ns = np.asarray(t_ns, dtype=np.int64)
+        n = len(t_ns)
+        if n == 0:
+            return
+        if t_ns.ndim != 1:
+            raise ValueError(f"t_ns must be 1-D, got shape {t_ns.shape}")
+        if int(t_ns[0]) <= self._last_t_ns or np.any(np.diff(t_ns) <= 0):
+            raise ValueError(f"t_ns must increase (first {int(t_ns[0])} after {self._last_t_ns})")
+        if len(rows) != len(self._buf_items):
+            raise KeyError(f"rows has topics {sorted(rows)}; expected {sorted(self._bufs)}")
+        for topic, _, shape in self._buf_items:
+            if rows[topic].shape != (n, *shape):
+                raise ValueError(f"{topic}: shape {rows[topic].shape}, expected {(n, *shape)}")
+        done = 0
+        while done < n:
+            i = self._n
+            take = min(n - done, self.block_steps - i)
+            for topic, buf, _ in self._buf_items:
+                buf[i : i + take] = rows[topic][done : done + take]
+            self._t[i : i + take] = t_ns[done : done + take]
+            self._n = i + take
+            done += take
+            self._last_t_ns = int(t_ns[done - 1])
+            if self._n == self.block_steps:
+                self._emit()
+
     def pose_due(self, t_ns: int) -> bool:
         """True when a body-pose sample is due at simulation time `t_ns` [ns]."""
         return t_ns >= self._next_pose_ns
@@ -143,8 +179,12 @@ class Recorder:
         """
         if pose.shape != (self._n_bodies, 7):
             raise ValueError(f"pose shape {pose.shape}, expected {(self._n_bodies, 7)}")
-        if self._k == self._tf_capacity:
-            self._emit()  # more poses than the nominal rate: close the block early
+        if self._k == len(self._tf_t):
+            # Poses lead the rows by the producer's lag (the runner's monitor hands rows over
+            # a monitor block late): grow this block's pose buffer rather than cut the block
+            # short, so blocks do not depend on how the rows were handed over.
+            self._tf_t = np.concatenate([self._tf_t, np.empty_like(self._tf_t)])
+            self._tf_pose = np.concatenate([self._tf_pose, np.empty_like(self._tf_pose)])
         self._tf_t[self._k] = t_ns
         self._tf_pose[self._k] = pose
         self._k += 1
