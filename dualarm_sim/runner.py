@@ -132,8 +132,9 @@ def run(
 ) -> RunResult:
     """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
 
-    ``sinks(setup, run_dir)`` returns a recorder (with ``append``, ``pose_due``,
-    ``append_pose``, ``close``) or None; ``progress(step, n_steps)`` is called every 100 steps.
+    ``sinks(setup, run_dir)`` returns a recorder (with ``append_block``, ``pose_due``,
+    ``append_pose``, ``close``; a `Recorder`) or None; rows reach it a block at a time.
+    ``progress(step, n_steps)`` is called every 100 steps.
     Raises ScenarioError before anything is written if the scenario cannot run or ``out_dir``
     already holds a run.
     """

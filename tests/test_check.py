@@ -184,3 +184,123 @@ def test_dualarm_check_passes_on_shipped_scenarios(capsys: pytest.CaptureFixture
     out = capsys.readouterr().out
     assert status == 0, out
     assert f"{len(list(SCENARIOS_DIR.glob('*.toml')))} scenarios" in out
+
+
+# ------------------------------------------------------- each tolerance, at its boundary
+# The largest change of each metric that the check must still reject: what a regression of
+# the physics or the monitor looks like (independent of TOLERANCES, so widening a tolerance
+# past it, e.g. 1000x, fails here). Kinds as in Tolerance; "close": rel * |golden| + abs.
+MUST_CATCH: dict[str, tuple[str, float, float]] = {
+    # Equilibria and energies: a gain change of 1e-4 moves them by >= 1e-4 relative (the
+    # TOLERANCES comment); components that are zero at equilibrium by >= 1e-5 N, 1e-6 N m,
+    # 1e-8 m, 1e-8 J.
+    "final_internal_force_N": ("close", 1e-4, 1e-5),
+    "final_sensor_force_N": ("close", 1e-4, 1e-5),
+    "final_sensor_torque_Nm": ("close", 1e-4, 1e-6),
+    "final_position_error_m": ("close", 1e-4, 1e-8),
+    "V0": ("close", 1e-4, 1e-8),
+    "V_end": ("close", 1e-4, 1e-8),
+    "V_min": ("close", 1e-4, 1e-8),
+    "setpoint_jumps.dV_J": ("close", 1e-4, 1e-8),
+    "V_hessian_min_eig": ("close", 1e-4, 1e-5),
+    "V_hessian_max_eig": ("close", 1e-4, 1e-5),
+    # Largest dV/dt: 1 % or 10 uW, still far below the verdict's own tolerance.
+    "max_dVdt": ("close", 1e-2, 1e-5),
+    # One audited step in a hundred beyond the dV/dt tolerance.
+    "frac_steps_dVdt_positive": ("close", 0.0, 1e-2),
+    # Configuration echoes and scheduled times: constants, any change above round-off.
+    "timestep": ("close", 1e-10, 0.0),
+    "setpoint_jumps.t_s": ("close", 1e-10, 0.0),
+    "audit_tolerance": ("close", 1e-10, 0.0),
+    # Residuals and mismatches: a factor 3 (an integrator or monitor change moves them by
+    # decades), above 1e-8.
+    "audit_residual_rel_rms": ("log", 3.0, 1e-8),
+    "audit_residual_rel_max": ("log", 3.0, 1e-8),
+    "mujoco_energy_mismatch": ("log", 3.0, 1e-8),
+    "max_violation_W": ("log", 3.0, 1e-5),
+    # Threshold crossings: ten physics steps.
+    "diverged_at_s": ("steps", 10.0, 0.0),
+    "first_violation_s": ("steps", 10.0, 0.0),
+    "converged_at_s": ("steps", 10.0, 0.0),
+}
+
+
+def _changed(value: object) -> object:
+    """Another value of an "exact" metric's type."""
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        return value + 1
+    if isinstance(value, str):
+        return "diverged" if value != "diverged" else "certified"
+    return 0.0  # None: any value is a change
+
+
+def _nudged(tol: Tolerance, g: float, dt: float, factor: float) -> float:
+    """``g`` moved by ``factor`` times the tolerance's allowance (upwards)."""
+    if tol.kind == "close":
+        return g + factor * (tol.rel * abs(g) + tol.abs)
+    if tol.kind == "log":
+        return max(abs(g), tol.abs) * tol.factor**factor
+    assert tol.kind == "steps"
+    return g + factor * tol.steps * dt
+
+
+def _golden_metrics() -> list[tuple[str, str, object, float]]:
+    out = []
+    for path in sorted(GOLDEN_DIR.glob("*.toml")):
+        golden = check.read_golden(path)
+        assert golden is not None
+        dt = float(golden.metrics["timestep"])
+        out += [(path.stem, m, v, dt) for m, v in golden.metrics.items()]
+    return out
+
+
+def test_each_golden_metric_fails_just_past_its_tolerance_and_passes_just_inside() -> None:
+    """Every metric of every shipped golden record, moved to 0.99x of its allowance, passes;
+    to 1.01x (steps: 3.03 steps for 3), fails; an "exact" metric changed at all fails."""
+    n_checked = 0
+    for name, metric, g, dt in _golden_metrics():
+        key = check.tolerance_key(metric)
+        assert key is not None, metric
+        tol = TOLERANCES[key]
+        if tol.kind == "exact" or g is None:
+            assert tol.passes(g, g, dt) and not tol.passes(g, _changed(g), dt), (name, metric)
+            continue
+        g = float(g)  # type: ignore[arg-type]
+        inside, past = _nudged(tol, g, dt, 0.99), _nudged(tol, g, dt, 1.01)
+        assert inside != g and past != inside, (name, metric)  # representable nudges
+        assert tol.passes(g, inside, dt), (name, metric, g, inside)
+        assert not tol.passes(g, past, dt), (name, metric, g, past)
+        n_checked += 1
+    assert n_checked > 100  # 8 records x ~25 numeric metrics
+
+
+def test_tolerances_reject_the_changes_they_exist_to_catch() -> None:
+    """Every golden metric moved by its MUST_CATCH change fails the check, so no tolerance
+    can be widened (e.g. 1000x) past what a regression looks like without failing here."""
+    assert set(MUST_CATCH) | {k for k, t in TOLERANCES.items() if t.kind == "exact"} == set(
+        TOLERANCES
+    )
+    # Values no shipped record has (none diverges; their energies agree to ~1e-11).
+    extra = [("diverged run", "diverged_at_s", 1.234, 1e-3),
+             ("energy disagreement", "mujoco_energy_mismatch", 1e-7, 1e-3)]  # fmt: skip
+    exercised = set()
+    for name, metric, g, dt in _golden_metrics() + extra:
+        key = check.tolerance_key(metric)
+        assert key is not None
+        if key not in MUST_CATCH or g is None:
+            continue
+        kind, a, b = MUST_CATCH[key]
+        g = float(g)  # type: ignore[arg-type]
+        if kind == "close":
+            moved = g + a * abs(g) + b
+        elif kind == "log":
+            if abs(g) < b:
+                continue  # below the level where a change must show (round-off)
+            moved = g * a
+        else:
+            moved = g + a * dt
+        assert not TOLERANCES[key].passes(g, moved, dt), (name, metric, g, moved)
+        exercised.add(key)
+    assert exercised == set(MUST_CATCH), set(MUST_CATCH) - exercised

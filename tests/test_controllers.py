@@ -407,8 +407,8 @@ class _Probe:
     def append_pose(self, t_ns: int, poses: np.ndarray) -> None:
         raise AssertionError("no poses were asked for")
 
-    def append(self, t_ns: int, rows: dict[str, np.ndarray]) -> None:
-        self.rows.append(rows["/control"].copy())
+    def append_block(self, t_ns: np.ndarray, rows: dict[str, np.ndarray]) -> None:
+        self.rows.extend(rows["/control"].copy())
 
     def close(self, status: str) -> None:
         self.status = status

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
@@ -295,6 +296,17 @@ def test_cli_sweep_writes_table_json_and_maps(
     code = cli.main([*args, "--out", str(out), "--quiet", "--map", "model.kr,controller.kv"])
     text = capsys.readouterr().out
     assert code == 0 and "8/8 points in the table" in text
+    # The throughput line: 8 points x 50 steps over the command's wall time, on 1 core. Its
+    # numbers must be consistent: steps/s = 50 x points/s (to the printed rounding, 3 %).
+    m = re.search(
+        r"throughput: ([\d.]+) points/s, ([\d,]+) physics steps/s = ([\d.]+) x "
+        r"\(1 cores x raw mj_step ([\d,]+) steps/s\)",
+        text,
+    )
+    assert m is not None, text
+    pps, sps, ratio, raw = (float(g.replace(",", "")) for g in m.groups())
+    assert pps > 0 and sps == pytest.approx(50 * pps, rel=0.03)
+    assert ratio == pytest.approx(sps / raw, rel=0.03, abs=1e-3) and 0 < ratio < 1
     assert (out / "sweep.csv").is_file() and (out / "sweep.json").is_file()
     assert (out / "map_model.kr__controller.kv.png").read_bytes().startswith(PNG_MAGIC)
     worst = make_map(out, "model.ks", "model.kr", reduce="first")  # sliced at kv = 100

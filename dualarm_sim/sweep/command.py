@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import time
 from typing import Any
 
 from dualarm_sim.scenario import ScenarioError
@@ -76,6 +77,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     from dualarm_sim.sweep.execute import SweepSpec, local_cores, plan_sweep, run_sweep
     from dualarm_sim.sweep.maps import REDUCTIONS, default_pairs, make_maps
+    from dualarm_sim.sweep.throughput import Throughput, raw_step_rate
+
+    t_start = time.perf_counter()
+
+    def wall_s() -> float:
+        """The command's wall time so far [s] (planning and the raw measurement included)."""
+        return time.perf_counter() - t_start
 
     if args.samples is None and args.seed is not None:
         raise ScenarioError("--seed", "--seed: only with --samples N")
@@ -106,6 +114,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
+    # One core's raw mj_step on this model, measured before the workers start (throughput.py).
+    raw_rate = raw_step_rate(plan.scenarios[0]) if plan.scenarios else float("nan")
     counts: dict[str, int] = {}
     with Progress(*columns, console=out, disable=args.quiet) as bar:
         task = bar.add_task("", total=len(plan.points))
@@ -139,6 +149,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"{result.wall_time_s:.1f} s); verdicts: {verdicts}"
     )
     out.print(f"table: {result.table}")
+    if result.n_new:
+        cores = 1 if workers == 0 and not args.scheduler else max(workers, 1)
+        rate = Throughput(result.n_new, result.n_steps_new, wall_s(), cores, raw_rate)
+        out.print(rate.line())
     for note in result.notes:
         out.print(f"note: {note}")
     if result.interrupted:

@@ -321,6 +321,7 @@ def run_point(scenario: Scenario) -> dict[str, Any]:
                 errors.append(_one_line(err))
             else:
                 row.update({key: summary.get(key) for key in SUMMARY_COLUMNS})
+                row["steps"] = summary["steps"]  # for the throughput report, not the table
         if row["status"] not in (ERROR, FAILED):
             try:
                 linearize = _linearizer()
@@ -528,6 +529,8 @@ class SweepResult:
     counts: dict[str, int] = field(default_factory=dict)
     wall_time_s: float = 0.0
     notes: list[str] = field(default_factory=list)
+    n_steps_new: int = 0
+    """Physics steps run by this call's points."""
 
     @property
     def complete(self) -> bool:
@@ -568,7 +571,7 @@ def run_sweep(
     todo = [(p, s) for p, s in zip(plan.points, plan.scenarios, strict=True) if p.id not in done]
     if max_points is not None:
         todo = todo[: max(max_points, 0)]
-    n_new, interrupted = 0, False
+    n_new, n_steps, interrupted = 0, 0, False
     if todo:
         if scheduler:
             results = _run_dask(todo, scheduler, max(n_workers, 1))
@@ -588,6 +591,7 @@ def run_sweep(
                     table.flush()
                     done[point.id] = {c: _cell(row[c]) for c in columns}
                     n_new += 1
+                    n_steps += int(result.get("steps") or 0)
                     if on_row is not None:
                         on_row(row, len(done), len(plan.points))
         except KeyboardInterrupt:
@@ -606,6 +610,7 @@ def run_sweep(
         counts=dict(sorted(counts.items())),
         wall_time_s=time.perf_counter() - t0,
         notes=notes,
+        n_steps_new=n_steps,
     )
 
 
