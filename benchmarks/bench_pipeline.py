@@ -1,12 +1,18 @@
-"""Per-step cost of the pipeline, side by side in one run (medians of repeats, us/step).
+"""Per-step cost of the pipeline and the fixed costs of a run, side by side in one run.
 
     python benchmarks/bench_pipeline.py [--steps 2000] [--repeats 5] [--integrator RK4]
 
-Rows, all on the same model (pp_hold's scene):
+Per-step rows (medians of repeats, us/step), all on the same model (pp_hold's scene):
   raw mj_step          no callback, ctrl 0
   controller only      PP law as the control callback (continuous mode)
   controller+monitor   + the energy monitor's evaluation of every post-step state
-  full pipeline        runner.run with MCAP + Rerun (save) sinks
+  runner, no sinks     runner.run's step loop (monitor, divergence checks)
+  runner + MCAP        + the MCAP sink (encoded and written on its writer thread)
+  full pipeline        + the Rerun (save) sink
+Fixed costs of a 1-s pp_hold run with MCAP + Rerun (what a run spends outside its step loop,
+median of repeats, ms and as a fraction of the 1-s step loop): scene build, home IK, target
+reachability, monitor init, sink header and opens, sinks close (drain + Rerun flush), the
+verdict's equilibrium search and Hessian, and `dualarm run`'s report.png.
 The machines are shared and noisy: read the ratios, not the absolute numbers.
 """
 
@@ -16,17 +22,39 @@ import argparse
 import statistics
 import tempfile
 import time
+from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import mujoco
 
+import dualarm_sim.build as build
+import dualarm_sim.runner as runner
+import dualarm_sim.sinks as sinks_module
 from dualarm_sim.build import setup_run
 from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.monitor import verdict
 from dualarm_sim.monitor.energy_monitor import EnergyMonitor
 from dualarm_sim.monitor.lyapunov import LyapunovForm
+from dualarm_sim.recording import mcap_sink, recorder, report, rerun_sink
 from dualarm_sim.runner import run
 from dualarm_sim.scenario import load_scenario
 from dualarm_sim.sinks import make_recorder
+
+# (module or class, attribute, label): the fixed-cost stages, timed by wrapping them.
+FIXED_STAGES: tuple[tuple[Any, str, str], ...] = (
+    (build, "build_scene", "scene build (MJCF compile)"),
+    (build, "home_frames", "home IK"),
+    (build, "_check_targets_reachable", "target reachability"),
+    (build, "initial_data", "initial state"),
+    (runner, "EnergyMonitor", "monitor init"),
+    (sinks_module, "run_header", "recording header (.mjb)"),
+    (mcap_sink.McapSink, "open", "MCAP open (preamble, scene)"),
+    (rerun_sink.RerunSink, "open", "Rerun open (blueprint, static)"),
+    (recorder.Recorder, "close", "sinks close (drain, flush)"),
+    (verdict, "potential_hessian", "equilibrium + Hessian"),
+)
 
 
 def _time(fn, repeats: int, steps: int) -> float:
@@ -74,11 +102,11 @@ def main() -> None:
                 monitor.observe(setup.data, k + 1)
                 monitor.ready()
 
-    def full(sinks: bool):
+    def full(rerun: str | None):
         def go() -> None:
             with tempfile.TemporaryDirectory() as tmp:
-                recorder = (lambda s, d: make_recorder(s, d, rerun="save")) if sinks else None
-                result = run(scenario, out_dir=Path(tmp), sinks=recorder)
+                rec = None if rerun is None else (lambda s, d: make_recorder(s, d, rerun=rerun))
+                result = run(scenario, out_dir=Path(tmp), sinks=rec)
                 go.wall = result.summary["wall_time_s"]  # type: ignore[attr-defined]
 
         return go
@@ -89,8 +117,13 @@ def main() -> None:
         ("controller + monitor", controller_monitor),
     ]
     results = [(name, _time(fn, args.repeats, args.steps)) for name, fn in rows]
-    for name, sinks in (("runner, no sinks", False), ("full pipeline (MCAP+Rerun)", True)):
-        fn = full(sinks)
+    loops = (
+        ("runner, no sinks", None),
+        ("runner + MCAP", "off"),
+        ("full pipeline (MCAP+Rerun)", "save"),
+    )
+    for name, rerun in loops:
+        fn = full(rerun)
         walls = []
         for _ in range(args.repeats):
             fn()
@@ -101,12 +134,65 @@ def main() -> None:
         f"{args.integrator}, 1 ms, {args.steps} steps, median of {args.repeats}, "
         f"mujoco {mujoco.__version__}"
     )
-    print(f"{'':32s} {'us/step':>9s} {'x raw':>7s} {'+us vs prev':>12s}")
+    print(f"{'':40s} {'us/step':>9s} {'x raw':>7s} {'+us vs prev':>12s}")
     prev = None
     for name, us in results:
         delta = "" if prev is None else f"{us - prev:+.1f}"
-        print(f"{name:32s} {us:9.1f} {us / base:7.1f} {delta:>12s}")
+        print(f"{name:40s} {us:9.1f} {us / base:7.1f} {delta:>12s}")
         prev = us
+    fixed_costs(args.integrator, args.repeats)
+
+
+def _timed(fn: Callable[..., Any], label: str, times: dict[str, float]) -> Callable[..., Any]:
+    def wrapper(*a: Any, **k: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            times[label] += time.perf_counter() - t0
+
+    return wrapper
+
+
+def fixed_costs(integrator: str, repeats: int) -> None:
+    """What a 1-s run with MCAP + Rerun spends outside its step loop, stage by stage."""
+    scenario = load_scenario("pp_hold", ["run.duration=1", f"model.integrator={integrator}"])
+    samples: dict[str, list[float]] = defaultdict(list)
+    for rep in range(repeats + 1):  # the first warms the imports and caches, not counted
+        times: dict[str, float] = defaultdict(float)
+        saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in FIXED_STAGES]
+        for owner, attr, label in FIXED_STAGES:
+            setattr(owner, attr, _timed(getattr(owner, attr), label, times))
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                result = run(
+                    scenario,
+                    out_dir=Path(tmp) / "run",
+                    sinks=lambda s, d: make_recorder(s, d, rerun="save"),
+                )
+                t1 = time.perf_counter()
+                report.make_report(Path(tmp) / "run" / "run.mcap", Path(tmp) / "report.png")
+                times["report.png (dualarm run)"] = time.perf_counter() - t1
+        finally:
+            for owner, attr, fn in saved:
+                setattr(owner, attr, fn)
+        loop = result.summary["wall_time_s"]
+        times["step loop (1000 steps)"] = loop
+        times["runner.run outside the loop"] = (t1 - t0) - loop
+        if rep:
+            for label, v in times.items():
+                samples[label].append(v)
+    loop = statistics.median(samples["step loop (1000 steps)"])
+    print(f"\nfixed costs of a 1-s pp_hold run, MCAP + Rerun, median of {repeats}")
+    print(f"{'':32s} {'ms':>9s} {'x loop':>7s}")
+    for label in [lab for _, _, lab in FIXED_STAGES] + [
+        "runner.run outside the loop",
+        "report.png (dualarm run)",
+        "step loop (1000 steps)",
+    ]:
+        ms = statistics.median(samples[label]) * 1e3
+        print(f"{label:32s} {ms:9.1f} {ms / 1e3 / loop:7.2f}")
 
 
 if __name__ == "__main__":

@@ -136,26 +136,37 @@ def potential_hessian(
     """
     data = mujoco.MjData(scene.model)
     nq = scene.model.nq
+    sites = [scene.leader.tool_site, scene.follower.tool_site]
 
-    def U(q: np.ndarray) -> float:
-        return float(potential(form, _geometry_at(scene, data, q), setpoint))
+    def U(qs: np.ndarray) -> np.ndarray:
+        """U at each row of qs (m, nq): kinematics one by one, the potential vectorised
+        (a per-point potential call cost ~10x the kinematics; a run's fixed cost)."""
+        p, R = np.empty((len(qs), 2, 3)), np.empty((len(qs), 2, 3, 3))
+        p_G, R_G = np.empty((len(qs), 3)), np.empty((len(qs), 3, 3))
+        for n, q in enumerate(qs):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(scene.model, data)
+            p[n], R[n] = data.site_xpos[sites], data.site_xmat[sites].reshape(2, 3, 3)
+            p_G[n], R_G[n] = (
+                data.site_xpos[scene.grasp_site],
+                data.site_xmat[scene.grasp_site].reshape(3, 3),
+            )
+        return np.asarray(potential(form, Geometry(p=p, R=R, p_G=p_G, R_G=R_G), setpoint))
 
     def hessian(q: np.ndarray, eps: float = 1e-4) -> np.ndarray:
-        H = np.empty((nq, nq))
         E = np.eye(nq) * eps
-        for i in range(nq):
-            for j in range(i, nq):
-                H[i, j] = H[j, i] = (
-                    U(q + E[i] + E[j])
-                    - U(q + E[i] - E[j])
-                    - U(q - E[i] + E[j])
-                    + U(q - E[i] - E[j])
-                ) / (4 * eps * eps)
+        i, j = np.triu_indices(nq)
+        Ei, Ej = E[i], E[j]
+        u = U(np.concatenate([q + Ei + Ej, q + Ei - Ej, q - Ei + Ej, q - Ei - Ej]))
+        a, b, c, d = u.reshape(4, len(i))
+        H = np.empty((nq, nq))
+        H[i, j] = H[j, i] = (a - b - c + d) / (4 * eps * eps)
         return H
 
     def gradient(q: np.ndarray, eps: float = 1e-6) -> np.ndarray:
         E = np.eye(nq) * eps
-        return np.array([(U(q + E[i]) - U(q - E[i])) / (2 * eps) for i in range(nq)])
+        u = U(np.concatenate([q + E, q - E]))
+        return (u[:nq] - u[nq:]) / (2 * eps)
 
     first: Equilibrium | None = None
     for q_start in q_starts:
