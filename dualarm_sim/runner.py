@@ -27,7 +27,7 @@ from dualarm_sim.build import RunSetup, setup_run
 from dualarm_sim.controllers.execution import control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor
 from dualarm_sim.monitor.lyapunov import LyapunovForm
-from dualarm_sim.monitor.verdict import Verdict, decide
+from dualarm_sim.monitor.verdict import Verdict, audit_statistics, decide
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.scenario import Scenario, ScenarioError, scenario_to_toml
 
@@ -80,8 +80,9 @@ class RunResult:
 
 
 def control_rows(setup: RunSetup, monitor: EnergyMonitor, rows: range) -> np.ndarray:
-    """/control rows of the given states, fields in CONTROL_FIELDS order, (n, 85)."""
-    sl = slice(rows.start, rows.stop)
+    """/control rows of the given states (in the monitor's window), CONTROL_FIELDS order,
+    (n, 85)."""
+    sl = monitor.local(rows)
     sp = setup.controller.references.gather(monitor.segment[sl])
     p, R = monitor.p[sl], monitor.R[sl]
     errors = []
@@ -129,12 +130,16 @@ def run(
     out_dir: Path | None = None,
     sinks: Callable[[RunSetup, Path], Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    keep_series: bool = False,
 ) -> RunResult:
     """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
 
     ``sinks(setup, run_dir)`` returns a recorder (with ``append_block``, ``pose_due``,
     ``append_pose``, ``close``; a `Recorder`) or None; rows reach it a block at a time.
     ``progress(step, n_steps)`` is called every 100 steps.
+    ``keep_series``: the monitor keeps every state, so ``result.monitor.series()`` holds the
+    whole run (memory ~1 kB per state); by default it keeps a bounded window and the verdict
+    is computed from statistics accumulated block by block (the same numbers).
     Raises ScenarioError before anything is written if the scenario cannot run or ``out_dir``
     already holds a run.
     """
@@ -160,10 +165,11 @@ def run(
     sampled = setup.stepper.mode == "sampled"
     monitor = EnergyMonitor(
         scene, setup.controller, setup.controller.references, form,
-        n_steps=setup.n_steps, sampled=sampled,
+        n_steps=setup.n_steps, sampled=sampled, keep_series=keep_series,
     )  # fmt: skip
-    recorder = sinks(setup, run_dir) if sinks is not None else None
     h = float(model.opt.timestep)
+    stats = audit_statistics(scenario.model.integrator, h)
+    recorder = sinks(setup, run_dir) if sinks is not None else None
 
     def observe(k: int) -> None:
         monitor.observe(data, k)
@@ -173,6 +179,10 @@ def run(
 
     def emit() -> None:
         rows = monitor.ready()
+        if len(rows):
+            sl = monitor.local(rows)
+            fields = {name: v[sl] for name, v in monitor.fields.items()}
+            stats.feed(fields, monitor.audited[sl], monitor.speed[sl], monitor.p[sl])
         if recorder is not None and len(rows):
             topics = {
                 "/monitor": monitor.monitor_rows(rows),
@@ -212,9 +222,8 @@ def run(
         emit()
         if recorder is not None:
             recorder.close(status)
-    series = monitor.series()
     verdict = decide(
-        series,
+        stats,
         form=form,
         scene=scene,
         final_setpoint=setup.controller.references.at(steps * h),
@@ -253,15 +262,12 @@ def _summary(
     sc = setup.scenario
     k = monitor.n_observed - 1
     row = control_rows(setup, monitor, range(k, k + 1))[0]
-    saturated_steps = int(np.count_nonzero(monitor.saturated[1 : k + 1]))
+    saturated_steps = monitor.n_saturated
     offsets, o = {}, 0
     for name, width in CONTROL_FIELDS:
         offsets[name] = slice(o, o + width)
         o += width
-    jumps = [
-        {"t_s": float(monitor.t[j]), "dV_J": float(monitor.fields["P_setpoint"][j] * monitor.h)}
-        for j in np.flatnonzero(monitor.fields["P_setpoint"])
-    ]
+    jumps = [{"t_s": float(t), "dV_J": float(dV)} for t, dV in monitor.setpoint_jumps if dV != 0.0]
     return {
         "scenario": sc.name,
         "verdict": verdict.verdict,

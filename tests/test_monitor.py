@@ -20,7 +20,7 @@ ZERO_GAINS = ["controller.kp=0", "controller.kv=0", "controller.kp_rot=0", "cont
 
 def _run(tmp_path, name: str, *overrides: str):
     out = tmp_path / f"run{len(list(tmp_path.iterdir()))}"
-    return run(load_scenario(name, list(overrides)), out_dir=out)
+    return run(load_scenario(name, list(overrides)), out_dir=out, keep_series=True)
 
 
 def test_stencils_are_exact_for_quartics() -> None:

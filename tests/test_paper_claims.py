@@ -35,7 +35,7 @@ def simulate(out: Path, name: str, *overrides: str, record: bool = False) -> Run
     """Run a shipped scenario with overrides into directory `out` (run.mcap if `record`)."""
     scenario = load_scenario(name, list(overrides))
     sinks = (lambda setup, d: make_recorder(setup, d, rerun="off")) if record else None
-    return run(scenario, out_dir=out, sinks=sinks)
+    return run(scenario, out_dir=out, sinks=sinks, keep_series=True)
 
 
 def paper_dissipation(result: RunResult, arms: tuple[int, ...]) -> np.ndarray:

@@ -117,7 +117,7 @@ def test_power_term_matches_its_formula_and_only_the_right_weight_closes_the_aud
     duration = 0.6 if "controller.mode=sampled" in overrides else 1.0
     scenario = load_scenario(name, [*overrides, f"run.duration={duration}"])
     assert scenario.controller.kf == (1.0, 1.0, 1.0)  # so PF's follower weight is 1/2
-    result = run(scenario, out_dir=tmp_path / "run")
+    result = run(scenario, out_dir=tmp_path / "run", keep_series=True)
     summary, series = result.summary, result.monitor.series()
     f = series.fields
     tol = AUDIT_REL_TOL[scenario.model.integrator]

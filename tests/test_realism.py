@@ -27,7 +27,7 @@ BARE = [*QUIET, "controller.sensor_filter_hz=0", "controller.sensor_delay_ms=0"]
 
 
 def run_in(tmp: Path, scenario: Scenario) -> RunResult:
-    return run(scenario, out_dir=Path(tempfile.mkdtemp(dir=tmp)) / "run")
+    return run(scenario, out_dir=Path(tempfile.mkdtemp(dir=tmp)) / "run", keep_series=True)
 
 
 def sampled_wrenches(scenario: Scenario, n_steps: int) -> tuple[np.ndarray, np.ndarray]:

@@ -32,6 +32,7 @@ def _recorded(tmp_path, name: str, *overrides: str, rerun: str = "save"):
         load_scenario(name, list(overrides)),
         out_dir=out,
         sinks=lambda setup, d: make_recorder(setup, d, rerun=rerun),
+        keep_series=True,
     )
     return result, out
 
@@ -93,7 +94,9 @@ def test_mcap_carries_the_model_and_the_scenario(tmp_path) -> None:
 def test_logging_on_or_off_gives_bit_identical_physics(tmp_path) -> None:
     """MCAP + Rerun sinks observe only: final state and every monitor value are bit-identical
     to the unrecorded run."""
-    quiet = run(load_scenario("pp_step", ["run.duration=1.1"]), out_dir=tmp_path / "quiet")
+    quiet = run(
+        load_scenario("pp_step", ["run.duration=1.1"]), out_dir=tmp_path / "quiet", keep_series=True
+    )
     logged, _ = _recorded(tmp_path, "pp_step", "run.duration=1.1")
     np.testing.assert_array_equal(quiet.setup.data.qpos, logged.setup.data.qpos)
     np.testing.assert_array_equal(quiet.setup.data.qvel, logged.setup.data.qvel)

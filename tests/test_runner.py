@@ -63,8 +63,8 @@ def test_shipped_scenario_runs_to_its_end_deterministically(name: str, tmp_path:
     """Two runs of the same scenario in one process give the same numbers: summary.json
     (all but the wall time) textually equal, every monitor series bit for bit."""
     s = short(name)
-    a = run(s, out_dir=tmp_path / "a")
-    b = run(s, out_dir=tmp_path / "b")
+    a = run(s, out_dir=tmp_path / "a", keep_series=True)
+    b = run(s, out_dir=tmp_path / "b", keep_series=True)
     n = round(s.run.duration / s.model.timestep)
     for r in (a, b):
         assert r.summary["status"] == "completed", r.summary["divergence_reason"]
@@ -216,7 +216,7 @@ def test_interrupted_run_writes_every_file(tmp_path: Path) -> None:
             raise KeyboardInterrupt
 
     s = short("pp_hold")  # continuous: the control callback is installed while it runs
-    r = run(s, out_dir=tmp_path, progress=progress)
+    r = run(s, out_dir=tmp_path, progress=progress, keep_series=True)
     summary = check_files(tmp_path, "interrupted")
     assert seen == [100, 200, 200]  # the final report after the interrupt
     assert summary["steps"] == 200 and summary["sim_time_s"] == pytest.approx(0.2)

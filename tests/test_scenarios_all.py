@@ -58,7 +58,7 @@ def test_scenarios_dir_holds_only_scenarios() -> None:
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
 def test_scenario_runs_deterministic_finite_and_writes_outputs(path: Path, tmp_path: Path) -> None:
     scenario = shortened(path)
-    first = run(scenario, out_dir=tmp_path / "a")
+    first = run(scenario, out_dir=tmp_path / "a", keep_series=True)
     second = run(scenario, out_dir=tmp_path / "b")
     s = first.summary
 

@@ -52,7 +52,7 @@ def simulate(scenario: Scenario, duration: float | None = None) -> Simulated:
         raw["run"]["duration"] = float(duration)
         scenario = scenario_from_dict(scenario.name, raw)
     with tempfile.TemporaryDirectory(prefix="dualarm-linearize-") as tmp:
-        result = run(scenario, out_dir=Path(tmp) / "run")
+        result = run(scenario, out_dir=Path(tmp) / "run", keep_series=True)  # reads qvel
     summary = result.summary
     n = result.monitor.n_observed
     late = np.asarray(result.monitor.saturated[max(1, int(n * (1 - LATE_FRACTION))) : n])

@@ -33,6 +33,13 @@ the interval of step k - 1, whose torque it is audited with). An interval shorte
 physics steps leaves its states unaudited: give the physics at least four steps per control
 period (e.g. 0.25 ms steps for a 1 kHz controller).
 
+Memory: with ``keep_series=False`` (what CLI runs use) the per-state arrays are a bounded
+window: the block being filled, plus the four states behind the first row not yet final that
+the stencils reach back to; older rows are dropped once `ready` has handed them out (the
+series live in the MCAP, the verdict's statistics are accumulated per block,
+monitor/statistics.py). Index them through `local(rows)`. With ``keep_series=True`` every
+state is kept (``series()``; the window's rows then sit at their state index).
+
 Cost: the per-step work (`observe`) is only what needs MuJoCo: kinematics, Jacobians, M qd,
 gravity compensation and energies, copied into block buffers. Everything else (the law at each
 state, V, the powers) is computed for a whole block at once with numpy, which is what keeps the
@@ -116,6 +123,9 @@ class EnergyMonitor:
     returns the indices whose rows became final since the last call (while running, a block
     at a time, two steps behind the last processed state; everything after ``finish()``).
 
+    Rows of the per-state arrays are states ``base..base + len - 1`` (``base`` is 0 unless
+    the window is bounded, ``keep_series=False``): use ``local(rows)`` to slice them.
+
     Besides the monitor fields it keeps, per state, what the run's /control topic logs: the
     law's wrenches ``W`` (n, 2, 6) [N, N m], the sensed wrench ``F_s`` (n, 6), the applied joint
     torque incl. gravity compensation after clamping ``tau`` (n, nv) [N m], per-joint
@@ -132,6 +142,7 @@ class EnergyMonitor:
         n_steps: int,
         sampled: bool,
         block_steps: int = 500,
+        keep_series: bool = True,
     ) -> None:
         self.scene = scene
         self.model = m = scene.model
@@ -141,9 +152,14 @@ class EnergyMonitor:
         self.sampled = sampled
         self.h = float(m.opt.timestep)
         self.scratch = mujoco.MjData(m)
-        n = n_steps + 1
+        self.keep_series = keep_series
+        self.base = 0  # state index of row 0 of the per-state arrays
+        self.setpoint_jumps: list[tuple[float, float]] = []  # (t [s], jump of V [J])
+        self.n_saturated = 0  # states after the first with a clamped joint torque
+        # A bounded window holds a block, the rows not yet final and their look-behind;
+        # twice that, so that dropping old rows (a copy) happens once per block.
+        n = n_steps + 1 if keep_series else min(n_steps + 1, 2 * block_steps + 16)
         nv = m.nv
-        self.t = np.arange(n) * self.h
         self.fields = {name: np.zeros(n) for name, _ in MONITOR_FIELDS if name != "audited"}
         self.segment = np.zeros(n, dtype=int)
         self.hold = np.zeros(n, dtype=int)  # hold-interval id of each state (sampled mode)
@@ -200,18 +216,21 @@ class EnergyMonitor:
             )
         m, s = self.model, self.scratch
         b = k - self._block_start
+        if k - self.base == len(self.segment):
+            self._make_room()
+        r = k - self.base  # row of state k
         s.qpos[:] = data.qpos
         s.qvel[:] = data.qvel
         mujoco.mj_fwdPosition(m, s)
         mujoco.mj_fwdVelocity(m, s)
         mujoco.mj_energyPos(m, s)
         mujoco.mj_energyVel(m, s)
-        self.qpos[k] = s.qpos
-        self.qvel[k] = s.qvel
-        self.p[k] = s.site_xpos[self._sites]
-        self.R[k] = s.site_xmat[self._sites].reshape(2, 3, 3)
-        self.p_G[k] = s.site_xpos[self._grasp]
-        self.R_G[k] = s.site_xmat[self._grasp].reshape(3, 3)
+        self.qpos[r] = s.qpos
+        self.qvel[r] = s.qvel
+        self.p[r] = s.site_xpos[self._sites]
+        self.R[r] = s.site_xmat[self._sites].reshape(2, 3, 3)
+        self.p_G[r] = s.site_xpos[self._grasp]
+        self.R_G[r] = s.site_xmat[self._grasp].reshape(3, 3)
         J = self._J[b]
         for i, site in enumerate(self._sites):
             mujoco.mj_jacSite(m, s, J[i, :3], J[i, 3:], site)
@@ -227,12 +246,47 @@ class EnergyMonitor:
             if k == 1:
                 self._ctrl[b - 1] = ctrl
             elif k > 1:
-                self.hold[k] = self.hold[k - 1] + int(np.any(ctrl != self._previous_ctrl))
+                self.hold[r] = self.hold[r - 1] + int(np.any(ctrl != self._previous_ctrl))
             self._previous_ctrl = ctrl.copy()
-        self.segment[k] = self.references.index_at(k * self.h)
+        self.segment[r] = self.references.index_at(k * self.h)
         self._observed = k + 1
         if b + 1 == self._block:
             self._process()
+
+    def _per_state(self) -> list[np.ndarray]:
+        """Every per-state array (rows = states base..)."""
+        return [
+            *self.fields.values(), self.segment, self.hold, self.audited, self.speed,
+            self.saturated, self.saturated_joint, self.p, self.R, self.p_G, self.R_G,
+            self.qpos, self.qvel, self.W, self.F_s, self.tau, self._kin_w,
+        ]  # fmt: skip
+
+    def _make_room(self) -> None:
+        """The window is full: drop the rows no stencil or caller needs any more (those
+        before the first row not yet handed out, minus the stencils' reach of 4), or, if
+        none can go (``keep_series``, or `ready` not called), double the arrays."""
+        keep = max(self._emitted - 4, self.base) if not self.keep_series else self.base
+        drop = keep - self.base
+        arrays = self._per_state()
+        if drop > 0:
+            for a in arrays:
+                a[: len(a) - drop] = a[drop:]  # overlapping copy: numpy buffers it
+            self.base = keep
+            return
+        grown = [np.concatenate([a, np.zeros_like(a)]) for a in arrays]
+        names = list(self.fields)
+        self.fields = dict(zip(names, grown[: len(names)], strict=True))
+        (
+            self.segment, self.hold, self.audited, self.speed, self.saturated,
+            self.saturated_joint, self.p, self.R, self.p_G, self.R_G, self.qpos, self.qvel,
+            self.W, self.F_s, self.tau, self._kin_w,
+        ) = grown[len(names) :]  # fmt: skip
+
+    def local(self, rows: range) -> slice:
+        """The rows of states ``rows`` in the per-state arrays (they must be in the window)."""
+        if rows.start < self.base and rows.stop > rows.start:
+            raise IndexError(f"states {rows.start}.. left the window (it starts at {self.base})")
+        return slice(rows.start - self.base, rows.stop - self.base)
 
     # -- per block: everything else, vectorised ---------------------------------------------
     def _process(self) -> None:
@@ -240,6 +294,8 @@ class EnergyMonitor:
         if hi <= lo:
             return
         nb = hi - lo
+        glo = lo  # state index of the block's first state
+        lo, hi = lo - self.base, hi - self.base  # rows of the per-state arrays
         J, Mqd = self._J[:nb], self._Mqd[:nb]
         qvel = self.qvel[lo:hi]
         xdot = np.einsum("baij,bj->bai", J, qvel)
@@ -292,12 +348,16 @@ class EnergyMonitor:
         self.F_s[lo:hi] = F_s
         self.speed[lo:hi, :, 0] = np.linalg.norm(xdot[:, :, :3], axis=2)
         self.speed[lo:hi, :, 1] = np.linalg.norm(xdot[:, :, 3:], axis=2)
-        for k in range(max(lo, 1), hi):
+        first = max(lo, 1 - self.base)  # state 0 has no step before it
+        self.n_saturated += int(np.count_nonzero(self.saturated[first:hi]))
+        for k in range(first, hi):
             if self.segment[k] != self.segment[k - 1]:
                 U_before = self._U_against(k, self.segment[k - 1])
-                self.fields["P_setpoint"][k] = (self.fields["V_potential"][k] - U_before) / self.h
-        self._processed = hi
-        self._block_start = hi
+                jump = (self.fields["V_potential"][k] - U_before) / self.h
+                self.fields["P_setpoint"][k] = jump
+                self.setpoint_jumps.append(((k + self.base) * self.h, jump * self.h))
+        self._processed = glo + nb
+        self._block_start = glo + nb
 
     def _law(self, state: ArmsState, segs: np.ndarray) -> np.ndarray:
         if self.controller.vectorised:
@@ -325,8 +385,11 @@ class EnergyMonitor:
         are re-evaluated one by one (against the audited state's setpoint).
         """
         f, h, last = self.fields, self.h, self._processed - 1
+        # In rows of the per-state arrays (the window starts at state `base`).
+        base = self.base
+        start, stop, last = start - base, stop - base, last - base
         sl = slice(start, stop)
-        if last < 4:  # fewer than five states in the whole run
+        if last + base < 4:  # fewer than five states in the whole run
             if last >= 1:
                 f["dVdt"][: last + 1] = np.gradient(f["V"][: last + 1], h)
                 f["dKdt"][: last + 1] = np.gradient(self._kin_w[: last + 1], h)
@@ -336,7 +399,7 @@ class EnergyMonitor:
             first, end = self._intervals(k, last)
             lo = np.minimum(np.maximum(k - 2, first), end - 4)
             inside = lo >= first  # else the hold interval is shorter than four steps
-            lo = np.where(inside, lo, np.clip(k - 2, 0, last - 4))
+            lo = np.where(inside, lo, np.clip(k - 2, -base, last - 4))  # state 0 = row -base
             window = lo[:, None] + np.arange(5)
             stencil = _STENCILS[k - lo] / (12.0 * h)
             seg = self.segment[k]
@@ -350,14 +413,20 @@ class EnergyMonitor:
         f["residual"][sl] = f["dVdt"][sl] - f["dVdt_predicted"][sl] - f["P_known"][sl]
 
     def _intervals(self, k: np.ndarray, last: int) -> tuple[np.ndarray, np.ndarray]:
-        """First and last state of the smooth (hold) interval each state k is audited in."""
+        """First and last row of the smooth (hold) interval each row k is audited in.
+
+        Rows, not states: the window starts at state ``base``. An interval begun before the
+        window is reported as beginning at row 0 (or state 0): the audited rows are at least
+        four past row 0, so where it began before that does not change their stencil.
+        """
         if not self.sampled:
-            return np.zeros_like(k), np.full_like(k, last)
-        # States at which a new hold interval's first step ends.
+            return np.full_like(k, -self.base), np.full_like(k, last)
+        # Rows at which a new hold interval's first step ends.
         changes = np.flatnonzero(np.diff(self.hold[: last + 1])) + 1
         i = np.searchsorted(changes, k, side="right")  # intervals begun at or before k
-        bounds = np.concatenate([[1], changes, [last + 1]])
-        return bounds[i] - 1, bounds[i + 1] - 1
+        bounds = np.concatenate([[1 if self.base == 0 else 0], changes, [last + 1]])
+        first = bounds[i] - 1
+        return np.maximum(first, -self.base), bounds[i + 1] - 1
 
     def ready(self) -> range:
         """Indices whose rows became final since the last call."""
@@ -382,7 +451,7 @@ class EnergyMonitor:
 
     def monitor_rows(self, rows: range) -> np.ndarray:
         """/monitor rows of the given states, fields in MONITOR_FIELDS order, (n, 18)."""
-        sl = slice(rows.start, rows.stop)
+        sl = self.local(rows)
         columns = [
             self.audited[sl].astype(float) if name == "audited" else self.fields[name][sl]
             for name, _ in MONITOR_FIELDS
@@ -390,10 +459,17 @@ class EnergyMonitor:
         return np.stack(columns, axis=1)
 
     def series(self) -> MonitorSeries:
-        """Everything final so far (call after ``finish()`` + ``ready()`` for the whole run)."""
+        """Everything final so far (call after ``finish()`` + ``ready()`` for the whole run).
+
+        Only with ``keep_series=True``: a bounded window does not hold the whole run.
+        """
+        if not self.keep_series:
+            raise RuntimeError(
+                "the monitor kept a bounded window only: run with keep_series=True for series()"
+            )
         n = self._emitted
         return MonitorSeries(
-            t=self.t[:n],
+            t=np.arange(n) * self.h,
             fields={name: v[:n] for name, v in self.fields.items()},
             audited=self.audited[:n],
             speed=self.speed[:n],

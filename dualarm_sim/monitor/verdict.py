@@ -32,8 +32,11 @@ Tolerances and why:
   dissipates).
 * dV/dt tolerance at step k: AUDIT_REL_TOL * (max of scale over k-4..k+4, the reach of a
   stencil) + POS_ABS_TOL_W +
-  ROUNDOFF * max|V| / h (the stencil amplifies round-off of V by ~1.5/h). A step beyond it is a
-  positive dV/dt the integration error cannot explain.
+  ROUNDOFF * (max |V| over k-4..k+4) / h (the stencil amplifies round-off of the five V values
+  it reads by ~1.5/h; the window's max bounds them, where the whole run's max|V| would loosen
+  the tolerance of a quiet step by the largest V of the run, and would not be known until the
+  run ends: the statistics stream block by block, monitor/statistics.py). A step beyond it is
+  a positive dV/dt the integration error cannot explain.
 * PD_REL_TOL = 1e-8: the finite-difference Hessian's truncation error is ~1e-8 of its largest
   curvature (steps of 1e-4 rad), and a stiff F/T sensor (ks ~ 1e6-1e7 N/m) makes the largest
   eigenvalue ~1e6-1e7 while the softest direction (the rotational PD) stays ~1-10 J/rad^2, so a
@@ -52,6 +55,7 @@ import numpy as np
 from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.monitor.energy_monitor import MonitorSeries
 from dualarm_sim.monitor.lyapunov import Geometry, LyapunovForm, potential
+from dualarm_sim.monitor.statistics import AuditStatistics
 from dualarm_sim.scene import Scene
 
 AUDIT_REL_TOL = {"RK4": 1e-3, "Euler": 0.1, "implicitfast": 0.1}
@@ -203,8 +207,21 @@ def convergence_time(series: MonitorSeries) -> float | None:
     return float(series.t[first])
 
 
+def audit_statistics(integrator: str, h: float) -> AuditStatistics:
+    """An empty accumulator of the statistics `decide` rests on, with this module's
+    tolerances (feed it a run's rows block by block)."""
+    return AuditStatistics(
+        h=h,
+        tol_rel=AUDIT_REL_TOL[integrator],
+        pos_abs_tol=POS_ABS_TOL_W,
+        roundoff=ROUNDOFF,
+        converged_speed=CONVERGED_SPEED,
+        converged_position=CONVERGED_POSITION,
+    )
+
+
 def decide(
-    series: MonitorSeries,
+    series: MonitorSeries | AuditStatistics,
     *,
     form: LyapunovForm,
     scene: Scene,
@@ -214,73 +231,56 @@ def decide(
     integrator: str,
     diverged: bool,
 ) -> Verdict:
-    """Compute the summary statistics and the verdict of a run's monitor series."""
-    f = series.fields
-    V, dVdt = f["V"], f["dVdt"]
+    """Compute the summary statistics and the verdict of a run's monitor series, or from
+    the statistics accumulated over its blocks (`audit_statistics`; the same numbers)."""
     h = float(scene.model.opt.timestep)
-    audited = series.audited & np.isfinite(dVdt)
-    # The power flows the audit explains: dissipation, known terms and the kinetic/potential
-    # exchange. The residual is judged against them (an undamped system has no dissipation).
-    scale = np.abs(f["dVdt_predicted"]) + np.abs(f["P_known"]) + np.abs(f["dKdt"])
     tol_rel = AUDIT_REL_TOL[integrator]
-    vmax = float(np.max(np.abs(V))) if V.size else 0.0
-    # A stencil's error depends on the power flows over its whole window (up to four steps
-    # either side), so the tolerance at k scales with their maximum there.
-    window_scale = scale.copy()
-    for shift in range(1, 5):
-        window_scale[shift:] = np.maximum(window_scale[shift:], scale[:-shift])
-        window_scale[:-shift] = np.maximum(window_scale[:-shift], scale[shift:])
-    tol_pos = tol_rel * window_scale + POS_ABS_TOL_W + ROUNDOFF * vmax / h
-    excess = np.where(audited, dVdt - tol_pos, -np.inf)
-    positive = excess > 0
-    first = float(series.t[np.argmax(positive)]) if positive.any() else None
-    res = f["residual"][audited]
-    ref = scale[audited]
-    rms_ref = float(np.sqrt(np.mean(ref**2))) if ref.size else 0.0
-    max_ref = float(np.max(np.abs(ref))) if ref.size else 0.0
-    floor = POS_ABS_TOL_W + ROUNDOFF * vmax / h
-    rel_rms = float(np.sqrt(np.mean(res**2))) / max(rms_ref, floor) if res.size else float("nan")
-    rel_max = float(np.max(np.abs(res))) / max(max_ref, floor) if res.size else float("nan")
-    kin_err = np.abs(f["energy_mujoco_kinetic"] - f["kinetic_joint_space"])
-    spring_err = np.abs(f["energy_mujoco_spring"] - f["V_spring"])
-    # 1 uJ floor: below it both energies are round-off and a ratio would mean nothing.
-    energy_scale = max(float(np.max(f["kinetic_joint_space"] + f["V_spring"])), 1e-6)
-    mismatch = float(np.max(kin_err + spring_err)) / energy_scale if V.size else float("nan")
-    converged_at = None if diverged else convergence_time(series)
+    if isinstance(series, AuditStatistics):
+        stats = series
+        stats.finish()
+    else:
+        stats = audit_statistics(integrator, h)
+        stats.feed(series.fields, series.audited, series.speed, series.p_tool)
+        stats.finish()
+    if stats.tol_rel != tol_rel or stats.h != h:
+        raise ValueError("statistics accumulated for another integrator or timestep")
+    rel_rms = stats.rel_rms
+    converged_at = None if diverged else stats.converged_at_s
     found = False
     if diverged or not np.all(np.isfinite(q_final)):
         eig = np.array([np.nan])
     else:
         # The equilibrium the run was meant to reach: where it settled if it did, otherwise
-        # the stationary point nearest the home configuration.
+        # the stationary point nearest home.
         starts = (q_final, q_home) if converged_at is not None else (q_home, q_final)
         equilibrium = potential_hessian(scene, form, final_setpoint, starts)
         eig = np.linalg.eigvalsh(equilibrium.H)
         found = equilibrium.found
     min_eig, max_eig = float(eig.min()), float(eig.max())
+    positive = stats.n_positive > 0
     if diverged:
         verdict = "diverged"
     elif found and not min_eig > PD_REL_TOL * max_eig:
         verdict = "indefinite"
     elif not found or not rel_rms <= tol_rel:
         verdict = "inconclusive"
-    elif positive.any():
+    elif positive:
         verdict = "violated"
     else:
         verdict = "certified"
     return Verdict(
         verdict=verdict,
-        V0=float(V[0]) if V.size else float("nan"),
-        V_end=float(V[-1]) if V.size else float("nan"),
-        V_min=float(np.min(V)) if V.size else float("nan"),
-        max_dVdt=float(np.max(dVdt[audited])) if audited.any() else float("nan"),
-        frac_steps_dVdt_positive=float(np.mean(positive)) if V.size else 0.0,
-        first_violation_s=first,
-        max_violation_W=float(np.max(excess[audited]) + 0.0) if positive.any() else 0.0,
+        V0=stats.V0,
+        V_end=stats.V_end,
+        V_min=stats.V_min if stats.n else float("nan"),
+        max_dVdt=stats.max_dVdt if stats.n_audited else float("nan"),
+        frac_steps_dVdt_positive=stats.n_positive / stats.n if stats.n else 0.0,
+        first_violation_s=stats.first_violation_s,
+        max_violation_W=stats.max_excess + 0.0 if positive else 0.0,
         audit_residual_rel_rms=rel_rms,
-        audit_residual_rel_max=rel_max,
+        audit_residual_rel_max=stats.rel_max,
         audit_tolerance=tol_rel,
-        mujoco_energy_mismatch=mismatch,
+        mujoco_energy_mismatch=stats.energy_mismatch,
         converged_at_s=converged_at,
         V_hessian_min_eig=min_eig,
         V_hessian_max_eig=max_eig,

@@ -1,0 +1,228 @@
+"""The bounded monitor: a run that keeps only windows of its states (what CLI runs do) gives
+the same rows, summary and verdict as one that keeps its whole history.
+
+The runs span several windows (a window holds ~1016 states: two 500-state blocks and the
+stencils' look-behind): the rows are dropped and the statistics accumulated block by block
+(monitor/statistics.py), across a setpoint step, a sampled run's hold intervals and a
+violated run's positive dV/dt. Equality is exact (bit for bit) unless a line says otherwise.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dualarm_sim.monitor.energy_monitor import EnergyMonitor, MonitorSeries
+from dualarm_sim.monitor.verdict import (
+    AUDIT_REL_TOL,
+    POS_ABS_TOL_W,
+    ROUNDOFF,
+    audit_statistics,
+    convergence_time,
+    decide,
+)
+from dualarm_sim.runner import RunResult, run
+from dualarm_sim.scenario import load_scenario
+
+CASES = {
+    # setpoint step at 2.2 s, after two windows were dropped
+    "pp_step": ("pp_step", ["run.duration=2.6",
+                            "targets.steps=[{t = 2.2, offset = [0.0, 0.0, 0.03]}]"]),
+    # 0.25 ms steps, 500 Hz hold: 6400 states, hold intervals cut by every window
+    "sampled": ("sampled_delay", ["run.duration=1.6"]),
+    # pumped energy: positive dV/dt over many windows
+    "violated": ("pp_hold", ["testing.joint_power_injection=2", "run.duration=2.5"]),
+}  # fmt: skip
+
+
+class _Rows:
+    """A recorder stand-in that keeps every block of rows the runner hands over."""
+
+    def __init__(self) -> None:
+        self.t: list[np.ndarray] = []
+        self.rows: dict[str, list[np.ndarray]] = {"/monitor": [], "/control": []}
+
+    def pose_due(self, t_ns: int) -> bool:
+        return False
+
+    def append_pose(self, t_ns: int, pose: np.ndarray) -> None:
+        raise AssertionError("no poses were asked for")
+
+    def append_block(self, t_ns: np.ndarray, rows: dict[str, np.ndarray]) -> None:
+        self.t.append(t_ns.copy())
+        for topic, block in rows.items():
+            self.rows[topic].append(block.copy())
+
+    def close(self, status: str) -> None:
+        self.status = status
+
+
+def _run(tmp_path: Path, case: str, keep: bool) -> tuple[RunResult, _Rows]:
+    name, overrides = CASES[case]
+    probe = _Rows()
+    result = run(
+        load_scenario(name, overrides),
+        out_dir=tmp_path / f"{case}-{keep}",
+        sinks=lambda setup, d: probe,
+        keep_series=keep,
+    )
+    return result, probe
+
+
+def _without_wall_time(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k != "wall_time_s"}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bounded_windows_give_the_rows_summary_and_verdict_of_the_whole_history(
+    tmp_path: Path, case: str
+) -> None:
+    bounded, rows_b = _run(tmp_path, case, keep=False)
+    whole, rows_w = _run(tmp_path, case, keep=True)
+    n = whole.monitor.n_observed
+    # Windows were dropped (the last one starts past 1000 states) and it holds < half the run.
+    assert bounded.monitor.base >= n - len(bounded.monitor.segment) > 1000
+    assert len(bounded.monitor.segment) < n / 2
+    with pytest.raises(RuntimeError, match="keep_series"):
+        bounded.monitor.series()
+
+    # Every row handed to the sinks, bit for bit.
+    for topic in rows_w.rows:
+        a, b = np.concatenate(rows_b.rows[topic]), np.concatenate(rows_w.rows[topic])
+        assert a.shape == (n, b.shape[1]) and a.tobytes() == b.tobytes(), topic
+    assert np.concatenate(rows_b.t).tobytes() == np.concatenate(rows_w.t).tobytes()
+
+    # The summary (everything but the wall time), streamed vs whole history.
+    assert _without_wall_time(bounded.summary) == _without_wall_time(whole.summary)
+    if case == "pp_step":
+        assert [j["t_s"] for j in bounded.summary["setpoint_jumps"]] == [2.2]
+    if case == "violated":
+        assert bounded.summary["verdict"] == "violated"
+        assert bounded.summary["frac_steps_dVdt_positive"] > 0.1
+
+    # decide() on the whole series (one block) equals the verdict streamed block by block.
+    setup, series = whole.setup, whole.monitor.series()
+    from_series = decide(
+        series,
+        form=bounded_form(whole),
+        scene=setup.scene,
+        final_setpoint=setup.controller.references.at(whole.summary["steps"] * series_h(whole)),
+        q_final=setup.data.qpos.copy(),
+        q_home=setup.scene.q_home,
+        integrator=setup.scenario.model.integrator,
+        diverged=False,
+    )
+    for key, value in from_series.as_dict().items():
+        assert bounded.summary.get(key, value) == value or (
+            isinstance(value, float) and np.isnan(value) and np.isnan(bounded.summary[key])
+        ), key
+    assert from_series.verdict == bounded.summary["verdict"]
+
+
+def series_h(result: RunResult) -> float:
+    return float(result.setup.scene.model.opt.timestep)
+
+
+def bounded_form(result: RunResult):
+    """The run's Lyapunov form, as the runner builds it."""
+    from dualarm_sim.monitor.lyapunov import LyapunovForm
+
+    setup = result.setup
+    return LyapunovForm(
+        strategy=setup.controller.lyapunov,
+        gains=setup.controller.gains,
+        ks=setup.scene.params.ks,
+        kr=setup.scene.params.kr,
+        p_G_home=setup.home.p_G,
+    )
+
+
+def _reference_statistics(series: MonitorSeries, h: float, tol_rel: float) -> dict[str, float]:
+    """The statistics by their definitions (verdict.py) on whole arrays, written out."""
+    f = series.fields
+    V, dVdt = f["V"], f["dVdt"]
+    aud = series.audited & np.isfinite(dVdt)
+    scale = np.abs(f["dVdt_predicted"]) + np.abs(f["P_known"]) + np.abs(f["dKdt"])
+    n = len(V)
+    window = [np.arange(max(k - 4, 0), min(k + 5, n)) for k in range(n)]
+    ws = np.array([np.max(scale[w]) for w in window])
+    vloc = np.array([np.max(np.abs(V[w])) for w in window])
+    excess = np.where(aud, dVdt - (tol_rel * ws + POS_ABS_TOL_W + ROUNDOFF * vloc / h), -np.inf)
+    positive = excess > 0
+    floor = POS_ABS_TOL_W + ROUNDOFF * np.max(np.abs(V)) / h
+    res, ref = f["residual"][aud], scale[aud]
+    return {
+        "n_positive": int(np.count_nonzero(positive)),
+        "first_violation_s": float(series.t[np.argmax(positive)]) if positive.any() else None,
+        "max_excess": float(np.max(excess[aud])),
+        "max_dVdt": float(np.max(dVdt[aud])),
+        "rel_rms": float(np.sqrt(np.mean(res**2)) / max(np.sqrt(np.mean(ref**2)), floor)),
+        "rel_max": float(np.max(np.abs(res)) / max(np.max(np.abs(ref)), floor)),
+        "V_min": float(np.min(V)),
+        "converged_at_s": convergence_time(series),
+    }
+
+
+@pytest.fixture(scope="module")
+def settling(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    """A run with a setpoint jump that then settles (certified, converged at ~1.07 s)."""
+    step = "targets.steps=[{t = 0.3, offset = [0.0, 0.0, 0.01]}]"
+    scenario = load_scenario("pp_step", ["run.duration=1.5", step])
+    return run(scenario, out_dir=tmp_path_factory.mktemp("settling") / "run", keep_series=True)
+
+
+@pytest.mark.parametrize("block", [1, 3, 7, 500, 4096, 10**6])
+def test_statistics_do_not_depend_on_the_block_split_and_match_their_definitions(
+    settling: RunResult, block: int
+) -> None:
+    """AuditStatistics fed in blocks of any length gives bit-identical statistics, equal to
+    the definitions evaluated on whole arrays (the rms to 1e-12 relative: numpy's mean sums
+    in another order; everything else exactly)."""
+    result = settling
+    series = result.monitor.series()
+    h = series_h(result)
+    integrator = result.setup.scenario.model.integrator
+    one = audit_statistics(integrator, h)
+    one.feed(series.fields, series.audited, series.speed, series.p_tool)
+    one.finish()
+    split = audit_statistics(integrator, h)
+    for lo in range(0, len(series.t), block):
+        sl = slice(lo, lo + block)
+        split.feed(
+            {k: v[sl] for k, v in series.fields.items()},
+            series.audited[sl],
+            series.speed[sl],
+            series.p_tool[sl],
+        )
+    split.finish()
+    names = ("n", "V0", "V_end", "V_min", "vmax", "max_dVdt", "n_audited", "n_positive",
+             "first_violation_s", "max_excess", "rel_rms", "rel_max", "energy_mismatch",
+             "converged_at_s")  # fmt: skip
+    for name in names:
+        assert getattr(split, name) == getattr(one, name), name
+    ref = _reference_statistics(series, h, AUDIT_REL_TOL[integrator])
+    assert one.n_audited > 1000 and ref["converged_at_s"] is not None  # not vacuous
+    for name, value in ref.items():
+        if name == "rel_rms":
+            assert one.rel_rms == pytest.approx(value, rel=1e-12)
+        else:
+            assert getattr(one, name) == value, name
+
+
+def test_monitor_window_grows_if_ready_is_never_called(tmp_path: Path) -> None:
+    """A bounded monitor whose rows are never collected (no `ready`) cannot drop them: it
+    grows instead of losing states."""
+    result = run(load_scenario("pp_hold", ["run.duration=0.1"]), out_dir=tmp_path, keep_series=True)
+    setup = result.setup
+    mon = EnergyMonitor(
+        setup.scene, setup.controller, setup.controller.references, bounded_form(result),
+        n_steps=3000, sampled=False, block_steps=50, keep_series=False,
+    )  # fmt: skip
+    assert len(mon.segment) == 2 * 50 + 16
+    for k in range(300):
+        mon.observe(setup.data, k)
+    assert mon.base == 0 and len(mon.segment) >= 300
+    rows = mon.ready()
+    assert rows == range(0, 300 - 4)
