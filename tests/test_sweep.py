@@ -336,3 +336,15 @@ def test_cli_refuses_bad_input_in_one_line_before_running(
     assert code == 2 and needle in err, err
     assert err.count("\n") == 1 and err.startswith("dualarm: error: ")
     assert not out.exists()
+
+
+def test_throughput_ratio_and_unmeasured_raw_rate() -> None:
+    """steps/s over cores x raw: 8 points x 1000 steps in 2 s on 2 cores against 10000 raw
+    steps/s is 4000 / 20000 = 0.2; without a raw rate the line says so instead of a ratio."""
+    from dualarm_sim.sweep.throughput import Throughput
+
+    t = Throughput(points=8, steps=8000, wall_s=2.0, cores=2, raw_rate=10_000.0)
+    assert (t.points_per_s, t.steps_per_s, t.ratio) == (4.0, 4000.0, 0.2)
+    assert "= 0.200 x (2 cores x raw mj_step 10,000 steps/s)" in t.line()
+    unmeasured = Throughput(points=8, steps=8000, wall_s=2.0, cores=2, raw_rate=math.nan)
+    assert "raw mj_step not measured" in unmeasured.line()

@@ -110,7 +110,9 @@ class AuditStatistics:
         self._finished = False
 
     @classmethod
-    def from_series(cls, series: MonitorSeries, **kwargs: float | tuple[float, float]):
+    def from_series(
+        cls, series: MonitorSeries, **kwargs: float | tuple[float, float]
+    ) -> AuditStatistics:
         """The statistics of a whole series, fed as one block."""
         stats = cls(**kwargs)  # type: ignore[arg-type]
         stats.feed(series.fields, series.audited, series.speed, series.p_tool)

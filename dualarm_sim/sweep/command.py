@@ -115,7 +115,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         TimeRemainingColumn(),
     )
     # One core's raw mj_step on this model, measured before the workers start (throughput.py).
-    raw_rate = raw_step_rate(plan.scenarios[0]) if plan.scenarios else float("nan")
+    raw_rate = raw_step_rate(plan.base, *plan.scenarios[:1])
     counts: dict[str, int] = {}
     with Progress(*columns, console=out, disable=args.quiet) as bar:
         task = bar.add_task("", total=len(plan.points))

@@ -16,14 +16,22 @@ import mujoco
 
 from dualarm_sim.build import setup_run
 from dualarm_sim.controllers.execution import control_callback
-from dualarm_sim.scenario import Scenario
+from dualarm_sim.scenario import Scenario, ScenarioError
 
 RAW_SECONDS = 0.2  # [s] long enough for a stable median of 20 batches, short next to a sweep
 
 
-def raw_step_rate(scenario: Scenario, seconds: float = RAW_SECONDS) -> float:
-    """Raw `mj_step` rate [steps/s] of the scenario's model on one core (median of batches)."""
-    setup = setup_run(scenario)
+def raw_step_rate(*scenarios: Scenario, seconds: float = RAW_SECONDS) -> float:
+    """Raw `mj_step` rate [steps/s] on one core (median of batches) of the first of the
+    scenarios whose model builds; NaN if none does (the sweep then reports no ratio)."""
+    for scenario in scenarios:
+        try:
+            setup = setup_run(scenario)
+        except ScenarioError:
+            continue  # e.g. a target out of reach: that point becomes an error row
+        break
+    else:
+        return float("nan")
     model, data = setup.scene.model, setup.data
     rates: list[float] = []
     batch = 50
@@ -63,6 +71,11 @@ class Throughput:
         return self.steps_per_s / (self.cores * self.raw_rate)
 
     def line(self) -> str:
+        if not self.raw_rate > 0:  # NaN: no point's model could be built
+            return (
+                f"throughput: {self.points_per_s:.2f} points/s, {self.steps_per_s:,.0f} physics "
+                "steps/s (raw mj_step not measured: no model of the sweep builds)"
+            )
         return (
             f"throughput: {self.points_per_s:.2f} points/s, {self.steps_per_s:,.0f} physics "
             f"steps/s = {self.ratio:.3f} x ({self.cores} cores x raw mj_step "
