@@ -226,3 +226,61 @@ def test_monitor_window_grows_if_ready_is_never_called(tmp_path: Path) -> None:
     assert mon.base == 0 and len(mon.segment) >= 300
     rows = mon.ready()
     assert rows == range(0, 300 - 4)
+
+
+def test_a_long_still_stretch_spilled_to_a_file_gives_the_same_convergence_time(
+    settling: RunResult, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The still stretch's tool positions beyond STILL_IN_MEMORY states go to a temporary
+    file; with 100 states in memory (the run is still for ~430 states) the convergence time
+    is the in-memory one, and so is every other statistic."""
+    from dualarm_sim.monitor import statistics
+
+    series = settling.monitor.series()
+    h, integrator = series_h(settling), settling.setup.scenario.model.integrator
+    whole = audit_statistics(integrator, h)
+    whole.feed(series.fields, series.audited, series.speed, series.p_tool)
+    whole.finish()
+    monkeypatch.setattr(statistics, "STILL_IN_MEMORY", 100)
+    small = audit_statistics(integrator, h)
+    for lo in range(0, len(series.t), 37):
+        sl = slice(lo, lo + 37)
+        fields = {k: v[sl] for k, v in series.fields.items()}
+        small.feed(fields, series.audited[sl], series.speed[sl], series.p_tool[sl])
+    assert small._spilled >= 300  # the file was used
+    small.finish()
+    assert small._spill is None  # and closed
+    assert whole.converged_at_s is not None
+    assert small.converged_at_s == whole.converged_at_s == convergence_time(series)
+    assert small.rel_rms == whole.rel_rms and small.n_positive == whole.n_positive
+
+
+@pytest.mark.parametrize("in_memory", [64, 500, 65536])
+def test_convergence_by_position_across_memory_and_file(
+    monkeypatch: pytest.MonkeyPatch, in_memory: int
+) -> None:
+    """Synthetic: the tools last move at state 200, then creep 1e-5 m per step (below the
+    speed thresholds, but 1 mm from their final position until state 899): the convergence
+    time is where the position criterion says, wherever the far state sits (the file, the
+    in-memory buffer), and equals verdict.convergence_time on the whole series."""
+    from dualarm_sim.monitor import statistics
+
+    monkeypatch.setattr(statistics, "STILL_IN_MEMORY", in_memory)
+    n, h = 1000, 1e-3
+    speed = np.zeros((n, 2, 2))
+    speed[200] = 1.0
+    p = np.zeros((n, 2, 3))
+    p[:, :, 0] = 1e-5 * np.arange(n)[:, None]
+    fields = {name: np.zeros(n) for name in statistics._FIELDS}
+    series = MonitorSeries(
+        t=np.arange(n) * h, fields=fields, audited=np.zeros(n, bool), speed=speed, p_tool=p,
+        saturated=np.zeros(n, bool),
+    )  # fmt: skip
+    expected = convergence_time(series)
+    assert expected == pytest.approx(0.9, abs=2e-3)  # the far criterion decides (not 0.201)
+    stats = audit_statistics("RK4", h)
+    for lo in range(0, n, 37):
+        sl = slice(lo, lo + 37)
+        stats.feed({k: v[sl] for k, v in fields.items()}, series.audited[sl], speed[sl], p[sl])
+    stats.finish()
+    assert stats.converged_at_s == expected

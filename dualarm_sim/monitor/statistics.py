@@ -18,20 +18,26 @@ How each statistic streams (definitions in verdict.py's docstring):
   state index, not by block), added in order, so the floating-point sum is the same for any
   block split.
 * Convergence: the last state whose tool speeds were above the threshold, and the tool
-  positions since then (the positions of the still stretch: to know which of them lie within
-  CONVERGED_POSITION of the final position, the final position must be known). This is the
-  one record that grows with a run's length, 48 bytes per state while the tools stay still.
+  positions since then (the still stretch: which of them lie within CONVERGED_POSITION of the
+  final position is known only once the final position is). They are the one record that
+  grows with a run's length, 48 bytes per state while the tools stay still: the first
+  `STILL_IN_MEMORY` states of a stretch stay in memory, the rest go to an anonymous temporary
+  file (deleted when closed), read back in chunks of that size at `finish`, so memory stays
+  flat however long the tools stay still.
 """
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Mapping
+from typing import IO
 
 import numpy as np
 
 from dualarm_sim.monitor.energy_monitor import MonitorSeries
 
 CHUNK = 4096  # [states] partition of the residual sums (fixed: independent of the blocks)
+STILL_IN_MEMORY = 65536  # [states] still-stretch positions held in memory (3 MB)
 REACH = 4  # [states] a five-point stencil's reach either side
 _FIELDS = (
     "V",
@@ -106,7 +112,13 @@ class AuditStatistics:
         self._tail_aud = np.empty(0, dtype=bool)
         self._pending = 0  # states at the end of the tail not yet judged
         self._last_moving = -1  # last state whose tool speeds were above the thresholds
-        self._still: list[np.ndarray] = []  # tool positions since then, (m, 2, 3) each
+        # Tool positions since then: the latest in memory, (STILL_IN_MEMORY, 2, 3) [m], the
+        # earlier ones in a temporary file (float64, in order).
+        self._still = np.empty((STILL_IN_MEMORY, 2, 3))
+        self._still_fill = 0
+        self._spill: IO[bytes] | None = None
+        self._spilled = 0  # states in the file
+        self._converged: float | None = None
         self._finished = False
 
     @classmethod
@@ -169,9 +181,14 @@ class AuditStatistics:
         self._judge(final=False)
 
     def finish(self) -> None:
-        """No more states: judge the last ones (their windows end with the run)."""
+        """No more states: judge the last ones (their windows end with the run), find the
+        convergence time and close the still stretch's file."""
         if not self._finished:
             self._judge(final=True)
+            self._converged = self._convergence_time()
+            if self._spill is not None:
+                self._spill.close()
+                self._spill = None
             self._finished = True
 
     def _add_squares(self, res: np.ndarray, ref: np.ndarray) -> None:
@@ -197,11 +214,25 @@ class AuditStatistics:
         v_ok = np.all(speed[:, :, 0] < self._speed_tol[0], axis=1)
         w_ok = np.all(speed[:, :, 1] < self._speed_tol[1], axis=1)
         moving = np.flatnonzero(~(v_ok & w_ok))
-        if moving.size:
+        if moving.size:  # a new still stretch starts after the last moving state
             self._last_moving = self.n + int(moving[-1])
-            self._still = [p_tool[moving[-1] + 1 :].copy()]
-        else:
-            self._still.append(p_tool.copy())
+            self._still_fill = self._spilled = 0
+            if self._spill is not None:
+                self._spill.seek(0)
+                self._spill.truncate()
+            p_tool = p_tool[moving[-1] + 1 :]
+        done = 0
+        while done < len(p_tool):
+            if self._still_fill == STILL_IN_MEMORY:
+                if self._spill is None:
+                    self._spill = tempfile.TemporaryFile(prefix="dualarm-still-")
+                self._spill.write(self._still.tobytes())
+                self._spilled += STILL_IN_MEMORY
+                self._still_fill = 0
+            take = min(len(p_tool) - done, STILL_IN_MEMORY - self._still_fill)
+            self._still[self._still_fill : self._still_fill + take] = p_tool[done : done + take]
+            self._still_fill += take
+            done += take
 
     def _judge(self, *, final: bool) -> None:
         """Judge the pending states whose +-REACH windows are complete."""
@@ -266,12 +297,38 @@ class AuditStatistics:
 
     @property
     def converged_at_s(self) -> float | None:
-        """First time from which the tools are still and at their final positions."""
-        if not self._still or self._last_moving == self.n - 1:
-            return None
-        p = np.concatenate(self._still)
-        far = np.flatnonzero(~np.all(np.linalg.norm(p - p[-1], axis=2) < self._pos_tol, axis=1))
-        if far.size and far[-1] == len(p) - 1:
+        """First time from which the tools are still and at their final positions (None if
+        never; known after `finish`)."""
+        if not self._finished:
+            raise RuntimeError("converged_at_s is known after finish()")
+        return self._converged
+
+    def _convergence_time(self) -> float | None:
+        n_still = self._spilled + self._still_fill
+        if n_still == 0:
+            return None  # the last state moves
+        p_final = self._still[self._still_fill - 1].copy()
+
+        def last_far(p: np.ndarray) -> int:
+            """Index in p of its last state with a tool CONVERGED_POSITION from its final
+            position, or -1."""
+            near = np.all(np.linalg.norm(p - p_final, axis=2) < self._pos_tol, axis=1)
+            far = np.flatnonzero(~near)
+            return int(far[-1]) if far.size else -1
+
+        far = last_far(self._still[: self._still_fill])
+        if far >= 0:
+            far += self._spilled
+        elif self._spill is not None:  # the latest far state is in the file, if any
+            self._spill.flush()
+            size = STILL_IN_MEMORY * 2 * 3 * 8
+            for chunk in range(self._spilled // STILL_IN_MEMORY - 1, -1, -1):
+                self._spill.seek(chunk * size)
+                p = np.frombuffer(self._spill.read(size), dtype=np.float64).reshape(-1, 2, 3)
+                j = last_far(p)
+                if j >= 0:
+                    far = chunk * STILL_IN_MEMORY + j
+                    break
+        if far == n_still - 1:
             return None  # the final position itself is not finite
-        first = self._last_moving + 1 + (int(far[-1]) + 1 if far.size else 0)
-        return float(first * self.h)
+        return float((self._last_moving + 1 + far + 1) * self.h)
