@@ -103,6 +103,7 @@ def run(
     sinks: Collection[str] = (),
     out_dir: str | Path | None = None,
     progress: Callable[[int, int], None] | None = None,
+    keep_series: bool = True,
 ) -> RunResult:
     """Run one scenario to its end (or divergence) and return its results in memory.
 
@@ -112,6 +113,8 @@ def run(
     ``run_dir`` is None. ``out_dir``: the run directory when sinks are given.
     Returns a `RunResult`: ``summary`` (summary.json's dict), ``series`` (the monitor's
     per-step series), ``verdict``, ``monitor``, ``setup``, ``run_dir``.
+    ``keep_series=False``: the monitor keeps a bounded window only (memory flat in run
+    length; ``series`` is None), with the same summary and verdict.
     Raises `ScenarioError` (a `DualArmError`) before anything is written for bad input.
     """
     if isinstance(sinks, str):
@@ -128,4 +131,5 @@ def run(
         sinks=_recorder_factory(sinks),
         progress=progress,
         write_files=bool(sinks),
+        keep_series=keep_series,
     )

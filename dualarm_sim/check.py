@@ -404,7 +404,7 @@ def compare(name: str, golden: Mapping[str, Any], summary: Mapping[str, Any]) ->
 def _run_summary(scenario: Scenario) -> dict[str, Any]:
     from dualarm_sim.api import run
 
-    return run(scenario).summary  # in memory: no sinks, nothing written
+    return run(scenario, keep_series=False).summary  # in memory, bounded: nothing written
 
 
 def _version_warnings(name: str, golden: Golden, summary: Mapping[str, Any]) -> list[str]:

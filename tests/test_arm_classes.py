@@ -162,7 +162,7 @@ def test_user_mjcf_equal_to_a_shipped_arm_gives_the_same_run(tmp_path: Path) -> 
     kick = "initial.leader_qvel=[0.1,0,0,0,0,0]"
     for i, arm in enumerate(("ur5e", str(user))):
         scenario = load_scenario("pp_hold", [f"model.follower_arm={arm}", "run.duration=0.2", kick])
-        results.append(run(scenario, out_dir=tmp_path / f"run{i}"))
+        results.append(run(scenario, out_dir=tmp_path / f"run{i}", keep_series=True))
     a, b = (r.monitor.series().fields["V"] for r in results)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(results[0].monitor.qpos, results[1].monitor.qpos)

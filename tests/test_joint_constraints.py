@@ -46,7 +46,7 @@ def test_friction_is_booked_as_dissipation(tmp_path: Path) -> None:
     (dry friction only dissipates), really acts (< -0.1 W at its peak), the audit closes with
     it and fails without it, and the run is certified."""
     scenario = load_scenario("pp_step", ["model.joint_frictionloss=0.5", "run.duration=1.5"])
-    result = run(scenario, out_dir=tmp_path / "run")
+    result = run(scenario, out_dir=tmp_path / "run", keep_series=True)
     s, f = result.summary, result.monitor.series().fields
     assert s["verdict"] == "certified", s
     assert s["audit_residual_rel_rms"] <= CLOSED
@@ -68,7 +68,7 @@ def test_joint_limit_is_booked(tmp_path: Path) -> None:
         "pp_hold",
         [f"model.follower_arm={arm}", "run.duration=0.6", "initial.follower_qvel=[0,0,0,0,0,4]"],
     )
-    result = run(scenario, out_dir=tmp_path / "run")
+    result = run(scenario, out_dir=tmp_path / "run", keep_series=True)
     s = result.summary
     follower_wrist_3 = result.setup.scene.follower.qpos_adr[5]
     assert np.max(result.monitor.qpos[:, follower_wrist_3]) > 1.6
@@ -82,6 +82,8 @@ def test_joint_limit_is_booked(tmp_path: Path) -> None:
 def test_no_constraint_no_cost(tmp_path: Path, name: str) -> None:
     """Without friction and away from the limits no constraint row is active: P_constraint is
     exactly zero and the constraint stage never runs (the default runs are unchanged)."""
-    result = run(load_scenario(name, ["run.duration=0.1"]), out_dir=tmp_path / "run")
+    result = run(
+        load_scenario(name, ["run.duration=0.1"]), out_dir=tmp_path / "run", keep_series=True
+    )
     assert np.all(result.monitor.n_constraints == 0)
     assert np.all(result.monitor.series().fields["P_constraint"] == 0.0)

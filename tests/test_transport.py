@@ -32,7 +32,7 @@ BAND_N = 2.0
 def _carry(out: Path, name: str, seconds: float, *extra: str) -> RunResult:
     path = f"targets.path=[{{t=0.05, offset=[0,0,0]}}, {{t={0.05 + seconds}, {CARRY}}}]"
     overrides = [path, f"run.duration={0.1 + seconds}", *extra]
-    return run(load_scenario(name, overrides), out_dir=out)
+    return run(load_scenario(name, overrides), out_dir=out, keep_series=True)
 
 
 @pytest.fixture(scope="module")

@@ -48,7 +48,7 @@ def simulate(scenario: Scenario, duration: float | None = None) -> Simulated:
         raw = scenario_to_dict(scenario)
         raw["run"]["duration"] = float(duration)
         scenario = scenario_from_dict(scenario.name, raw)
-    result = run(scenario)  # in memory: no sinks, nothing written
+    result = run(scenario, keep_series=True)  # in memory: nothing written; reads qvel
     summary = result.summary
     n = result.monitor.n_observed
     late = np.asarray(result.monitor.saturated[max(1, int(n * (1 - LATE_FRACTION))) : n])

@@ -19,6 +19,48 @@ from dualarm_sim.rotation import rotation_vector
 MAX_LAG = 0.5  # [s] longest delay the lag search tries
 
 
+class TrackingRecord:
+    """What the tracking figures need of a run, collected block by block.
+
+    Not streamed: the lag search compares the load frame at every state during motion with
+    the path up to MAX_LAG earlier, so the record keeps, per state, the actual load-frame
+    position p_L (3) [m], its angle error to the path (1) [rad] and the internal force (1)
+    [N]: 40 bytes per state, only for runs with a path (the monitor's window itself is
+    bounded). The figures do not depend on how the run was cut into blocks (each state's
+    entries are computed from that state alone).
+    """
+
+    def __init__(self, path: LoadPath, p_1_home: np.ndarray, R_1_home: np.ndarray) -> None:
+        self.path = path
+        self._o = R_1_home.T @ (path.centre - p_1_home)
+        self._R_home_T = R_1_home.T
+        self._t: list[np.ndarray] = []
+        self._p_L: list[np.ndarray] = []
+        self._angle: list[np.ndarray] = []
+        self._force: list[np.ndarray] = []
+
+    def add(
+        self, t: np.ndarray, p_1: np.ndarray, R_1: np.ndarray, internal_force: np.ndarray
+    ) -> None:
+        """The next states: t [s] (m,), leader tool poses p_1 [m] (m, 3), R_1 (m, 3, 3),
+        internal_force [N] (m,)."""
+        p_L = p_1 + np.einsum("nij,j->ni", R_1, self._o)
+        R_L = R_1 @ self._R_home_T
+        _, R_ref, _, _ = self.path.state(t)
+        angle = np.linalg.norm(rotation_vector(R_L @ np.swapaxes(R_ref, -1, -2)), axis=1)
+        self._t.append(np.array(t, dtype=float))
+        self._p_L.append(p_L)
+        self._angle.append(angle)
+        self._force.append(np.array(internal_force, dtype=float))
+
+    def figures(self) -> dict[str, float | None]:
+        """The summary's ``tracking`` figures (`tracking_figures`) of the states added."""
+        cat = np.concatenate
+        if not self._t:
+            return _figures(self.path, np.zeros(0), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+        return _figures(self.path, cat(self._t), cat(self._p_L), cat(self._angle), cat(self._force))
+
+
 def tracking_figures(
     path: LoadPath,
     t: np.ndarray,
@@ -38,10 +80,17 @@ def tracking_figures(
     lag_s: the delay tau in [0, MAX_LAG] on the step grid that minimises the rms of
     |p_L(t) - p_L,ref(t - tau)| during motion (how far the pair trails the path).
     """
-    o = R_1_home.T @ (path.centre - p_1_home)
-    p_L = p_1 + np.einsum("nij,j->ni", R_1, o)
-    R_L = R_1 @ R_1_home.T
-    p_ref, R_ref, v_ref, w_ref = path.state(t)
+    record = TrackingRecord(path, p_1_home, R_1_home)
+    record.add(t, p_1, R_1, internal_force)
+    return record.figures()
+
+
+def _figures(
+    path: LoadPath, t: np.ndarray, p_L: np.ndarray, angle_all: np.ndarray, force: np.ndarray
+) -> dict[str, float | None]:
+    """The figures from per-state load-frame positions p_L (n, 3) [m], angle errors (n,)
+    [rad] and internal forces (n,) [N] on the step grid t (n,) [s]."""
+    p_ref, _, v_ref, w_ref = path.state(t)
     moving = (np.linalg.norm(v_ref, axis=1) + np.linalg.norm(w_ref, axis=1)) > 0
     if not moving.any():
         none: dict[str, float | None] = dict.fromkeys(
@@ -50,7 +99,7 @@ def tracking_figures(
         )  # fmt: skip
         return {"path_end_s": path.end, **none}
     err = np.linalg.norm(p_L - p_ref, axis=1)[moving]
-    angle = np.linalg.norm(rotation_vector(R_L @ np.swapaxes(R_ref, -1, -2)), axis=1)[moving]
+    angle = angle_all[moving]
     h = float(t[1] - t[0]) if len(t) > 1 else 0.0
     best, lag = np.inf, 0.0
     shifts = range(0, round(MAX_LAG / h) + 1) if h > 0 else range(1)
@@ -62,7 +111,7 @@ def tracking_figures(
         rms = float(np.sqrt(np.mean(np.sum((p_L[index] - p_late) ** 2, axis=1))))
         if rms < best:
             best, lag = rms, k * h
-    F = internal_force[moving]
+    F = force[moving]
     return {
         "path_end_s": path.end,
         "path_error_rms_m": float(np.sqrt(np.mean(err**2))),

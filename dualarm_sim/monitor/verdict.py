@@ -62,8 +62,11 @@ Tolerances and why:
   dissipates).
 * dV/dt tolerance at step k: AUDIT_REL_TOL * (max of scale over k-4..k+4, the reach of a
   stencil) + POS_ABS_TOL_W +
-  ROUNDOFF * max|V| / h (the stencil amplifies round-off of V by ~1.5/h). A step beyond it is a
-  positive dV/dt the integration error cannot explain.
+  ROUNDOFF * (max |V| over k-4..k+4) / h (the stencil amplifies round-off of the five V values
+  it reads by ~1.5/h; the window's max bounds them, where the whole run's max|V| would loosen
+  the tolerance of a quiet step by the largest V of the run, and would not be known until the
+  run ends: the statistics stream block by block, monitor/statistics.py). A step beyond it is
+  a positive dV/dt the integration error cannot explain.
 * PD_REL_TOL = 1e-8: the finite-difference Hessian's truncation error is ~1e-8 of its largest
   curvature (steps of 1e-4 rad), and a stiff F/T sensor (ks ~ 1e6-1e7 N/m) makes the largest
   eigenvalue ~1e6-1e7 while the softest direction (the rotational PD) stays ~1-10 J/rad^2, so a
@@ -108,20 +111,14 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from dualarm_sim.controllers.measure import frames
+from dualarm_sim.controllers.measure import frames_into
 from dualarm_sim.controllers.references import Setpoint
 from dualarm_sim.monitor.energy_monitor import MonitorSeries
-from dualarm_sim.monitor.evidence import (
-    DiscreteAudit,
-    Growth,
-    LimitCycle,
-    audited_fraction,
-    discrete_audit,
-    energy_growth,
-    limit_cycle,
-)
+from dualarm_sim.monitor.evidence import DiscreteAudit, Growth, LimitCycle
+from dualarm_sim.monitor.evidence_stream import EvidenceStream
 from dualarm_sim.monitor.lyapunov import Geometry, LyapunovForm, potential
 from dualarm_sim.monitor.preconditions import Precondition, Sampling, preconditions
+from dualarm_sim.monitor.statistics import AuditStatistics
 from dualarm_sim.scene import Scene
 
 AUDIT_REL_TOL = {"RK4": 1e-3, "Euler": 0.1, "implicitfast": 0.1}
@@ -183,13 +180,6 @@ class Verdict:
         return dict(self.__dict__)
 
 
-def _geometry_at(scene: Scene, data: mujoco.MjData, q: np.ndarray) -> Geometry:
-    data.qpos[:] = q
-    mujoco.mj_kinematics(scene.model, data)
-    f = frames(data, scene)
-    return Geometry(p=f.p, R=f.R, p_G=f.p_G, R_G=f.R_G)
-
-
 @dataclass(frozen=True)
 class Equilibrium:
     """A stationary point q* of V's potential part and its Hessian there.
@@ -224,25 +214,31 @@ def potential_hessian(
     data = mujoco.MjData(scene.model)
     nq = scene.model.nq
 
-    def U(q: np.ndarray) -> float:
-        return float(potential(form, _geometry_at(scene, data, q), setpoint))
+    def U(qs: np.ndarray) -> np.ndarray:
+        """U at each row of qs (m, nq): kinematics one by one, the potential vectorised
+        (a per-point potential call cost ~10x the kinematics; a run's fixed cost)."""
+        p, R = np.empty((len(qs), 2, 3)), np.empty((len(qs), 2, 3, 3))
+        p_G, R_G = np.empty((len(qs), 3)), np.empty((len(qs), 3, 3))
+        for n, q in enumerate(qs):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(scene.model, data)
+            frames_into(data, scene, p[n], R[n], p_G[n], R_G[n])
+        return np.asarray(potential(form, Geometry(p=p, R=R, p_G=p_G, R_G=R_G), setpoint))
 
     def hessian(q: np.ndarray, eps: float = 1e-4) -> np.ndarray:
-        H = np.empty((nq, nq))
         E = np.eye(nq) * eps
-        for i in range(nq):
-            for j in range(i, nq):
-                H[i, j] = H[j, i] = (
-                    U(q + E[i] + E[j])
-                    - U(q + E[i] - E[j])
-                    - U(q - E[i] + E[j])
-                    + U(q - E[i] - E[j])
-                ) / (4 * eps * eps)
+        i, j = np.triu_indices(nq)
+        Ei, Ej = E[i], E[j]
+        u = U(np.concatenate([q + Ei + Ej, q + Ei - Ej, q - Ei + Ej, q - Ei - Ej]))
+        a, b, c, d = u.reshape(4, len(i))
+        H = np.empty((nq, nq))
+        H[i, j] = H[j, i] = (a - b - c + d) / (4 * eps * eps)
         return H
 
     def gradient(q: np.ndarray, eps: float = 1e-6) -> np.ndarray:
         E = np.eye(nq) * eps
-        return np.array([(U(q + E[i]) - U(q - E[i])) / (2 * eps) for i in range(nq)])
+        u = U(np.concatenate([q + E, q - E]))
+        return (u[:nq] - u[nq:]) / (2 * eps)
 
     first: Equilibrium | None = None
     for q_start in q_starts:
@@ -284,13 +280,14 @@ def stability(
     diverged: bool,
     growth: Growth,
     cycle: LimitCycle,
-    V: np.ndarray,
+    V_range: tuple[float, float, float],
     converged_at_s: float | None,
     spectral_radius: float | None = None,
 ) -> tuple[str, str]:
     """(stability, evidence): what the loop did (module docstring, "Stability").
 
-    ``V``: (n,) [J]. ``spectral_radius``: of a linearisation computed for this run, or None.
+    ``V_range``: (min, max, last) of V over the run [J] (NaN: no states).
+    ``spectral_radius``: of a linearisation computed for this run, or None.
     The evidence is one line naming every observation that decided it.
     """
     if diverged:
@@ -313,14 +310,13 @@ def stability(
         return "unstable", "; ".join(unstable)
     if converged_at_s is not None:
         return "stable", f"settled at {converged_at_s:g} s, no lasting growth, no limit cycle"
-    if V.size:
-        excess = V - float(np.min(V))
-        top = float(np.max(excess))
-        if top > 0 and excess[-1] <= STABLE_DECAY * top:
-            return "stable", (
-                f"V decayed to {excess[-1] / top:.2g} of its largest excess over its "
-                "minimum, no growth, no limit cycle (not settled)"
-            )
+    V_min, V_max, V_end = V_range
+    top, end = V_max - V_min, V_end - V_min  # V's largest and last excess over its minimum
+    if top > 0 and end <= STABLE_DECAY * top:
+        return "stable", (
+            f"V decayed to {end / top:.2g} of its largest excess over its "
+            "minimum, no growth, no limit cycle (not settled)"
+        )
     return "unknown", "neither settled nor decayed, and no growth or limit cycle seen"
 
 
@@ -346,8 +342,37 @@ def classify(
     return "consistent" if unmet else "certified"
 
 
+def audit_statistics(
+    integrator: str,
+    h: float,
+    *,
+    n_planned: int | None = None,
+    sampling: Sampling | None = None,
+) -> AuditStatistics:
+    """An empty accumulator of the statistics `decide` rests on, with this module's
+    tolerances (feed it a run's rows block by block). ``n_planned``: the run's planned number
+    of states (n_steps + 1), for the evidence (growth, limit cycle, discrete audit,
+    coverage: monitor/evidence_stream.py); None: no evidence (the audit statistics only)."""
+    evidence = None
+    if n_planned is not None:
+        evidence = EvidenceStream(
+            h=h, n_planned=n_planned, late=LATE_FRACTION, floor_rel=GROWTH_REL_TOL,
+            period_steps=None if sampling is None else sampling.period_steps,
+            rel_tol=AUDIT_REL_TOL[integrator], abs_tol_W=POS_ABS_TOL_W, roundoff=ROUNDOFF,
+        )  # fmt: skip
+    return AuditStatistics(
+        h=h,
+        tol_rel=AUDIT_REL_TOL[integrator],
+        pos_abs_tol=POS_ABS_TOL_W,
+        roundoff=ROUNDOFF,
+        converged_speed=CONVERGED_SPEED,
+        converged_position=CONVERGED_POSITION,
+        evidence=evidence,
+    )
+
+
 def decide(
-    series: MonitorSeries,
+    series: MonitorSeries | AuditStatistics,
     *,
     form: LyapunovForm,
     scene: Scene,
@@ -359,108 +384,66 @@ def decide(
     sampling: Sampling | None = None,
     spectral_radius: float | None = None,
 ) -> Verdict:
-    """Compute the summary statistics and the verdict of a run's monitor series.
+    """Compute the summary statistics and the verdict of a run's monitor series, or from
+    the statistics accumulated over its blocks (`audit_statistics` with ``n_planned`` and
+    ``sampling``, fed every row: the same numbers, bit for bit).
 
     ``sampling``: the digital controller's timing (None: continuous mode, the stencil audit
     and dV/dt <= 0; else the per-period audit, THEORY section 8). ``spectral_radius``: of a
     linearisation computed for this run, used as stability evidence (None: not computed).
     """
-    f = series.fields
-    V, dVdt = f["V"], f["dVdt"]
     h = float(scene.model.opt.timestep)
-    audited = series.audited & np.isfinite(dVdt)
-    # The power flows the audit explains: dissipation, known terms and the kinetic/potential
-    # exchange. The residual is judged against them (an undamped system has no dissipation).
-    scale = np.abs(f["dVdt_predicted"]) + np.abs(f["P_known"]) + np.abs(f["dKdt"])
     tol_rel = AUDIT_REL_TOL[integrator]
-    vmax = float(np.max(np.abs(V))) if V.size else 0.0
-    # A stencil's error depends on the power flows over its whole window (up to four steps
-    # either side), so the tolerance at k scales with their maximum there.
-    window_scale = scale.copy()
-    for shift in range(1, 5):
-        window_scale[shift:] = np.maximum(window_scale[shift:], scale[:-shift])
-        window_scale[:-shift] = np.maximum(window_scale[:-shift], scale[shift:])
-    tol_pos = tol_rel * window_scale + POS_ABS_TOL_W + ROUNDOFF * vmax / h
-    # Moving targets (THEORY section 7): the claim is passivity, dV/dt <= P_ref; P_ref = 0 at rest.
-    P_ref = f.get("P_ref", np.zeros_like(dVdt))
-    excess = np.where(audited, dVdt - P_ref - tol_pos, -np.inf)
-    positive = excess > 0
-    first = float(series.t[np.argmax(positive)]) if positive.any() else None
-    res = f["residual"][audited]
-    ref = scale[audited]
-    rms_ref = float(np.sqrt(np.mean(ref**2))) if ref.size else 0.0
-    max_ref = float(np.max(np.abs(ref))) if ref.size else 0.0
-    floor = POS_ABS_TOL_W + ROUNDOFF * vmax / h
-    rel_rms = float(np.sqrt(np.mean(res**2))) / max(rms_ref, floor) if res.size else float("nan")
-    rel_max = float(np.max(np.abs(res))) / max(max_ref, floor) if res.size else float("nan")
-    kin_err = np.abs(f["energy_mujoco_kinetic"] - f["kinetic_joint_space"])
-    spring_err = np.abs(f["energy_mujoco_spring"] - f["V_spring"])
-    # 1 uJ floor: below it both energies are round-off and a ratio would mean nothing.
-    energy_scale = max(float(np.max(f["kinetic_joint_space"] + f["V_spring"])), 1e-6)
-    mismatch = float(np.max(kin_err + spring_err)) / energy_scale if V.size else float("nan")
-    converged_at = None if diverged else convergence_time(series)
+    if isinstance(series, AuditStatistics):
+        stats = series
+    else:
+        stats = audit_statistics(integrator, h, n_planned=len(series.t), sampling=sampling)
+        stats.feed(series.fields, series.audited, series.speed, series.p_tool, series.saturated)
+    stats.finish()
+    if stats.tol_rel != tol_rel or stats.h != h:
+        raise ValueError("statistics accumulated for another integrator or timestep")
+    ev = stats.evidence
+    if ev is None or (ev.P is None) != (sampling is None):
+        raise ValueError("statistics accumulated without the evidence of this sampling mode")
+    rel_rms = stats.rel_rms
+    converged_at = None if diverged else stats.converged_at_s
     found = False
     if diverged or not np.all(np.isfinite(q_final)):
         eig = np.array([np.nan])
     else:
         # The equilibrium the run was meant to reach: where it settled if it did, otherwise
-        # the stationary point nearest the home configuration.
+        # the stationary point nearest home.
         starts = (q_final, q_home) if converged_at is not None else (q_home, q_final)
         equilibrium = potential_hessian(scene, form, final_setpoint, starts)
         eig = np.linalg.eigvalsh(equilibrium.H)
         found = equilibrium.found
     min_eig, max_eig = float(eig.min()), float(eig.max())
     pd = bool(min_eig > PD_REL_TOL * max_eig)
-    # [J] per step, energy put in on purpose: setpoint jumps, testing injection, and the work
-    # of moving targets through the reference port (THEORY section 7; P_ref is smooth, so the
-    # trapezoid over each step, second order, keeps it within the audit's tolerance).
-    P_ref_W = f.get("P_ref", np.zeros_like(V))
-    ref_J = np.zeros_like(V)
-    ref_J[1:] = 0.5 * h * (P_ref_W[1:] + P_ref_W[:-1])
-    booked = (f["P_setpoint"] + f["P_injected"]) * h + ref_J
-    cycle = limit_cycle(
-        V, series.saturated, late=LATE_FRACTION, min_saturated=LIMIT_CYCLE_SATURATED,
-        min_decay=LIMIT_CYCLE_DECAY,
-    )  # fmt: skip
+    positive = stats.n_positive > 0
+    cycle = ev.limit_cycle(min_saturated=LIMIT_CYCLE_SATURATED, min_decay=LIMIT_CYCLE_DECAY)
+    vmax = stats.vmax if stats.n else 0.0
     disc: DiscreteAudit | None = None
     if sampling is None:
         # Continuous: V may rise by what the per-step dV/dt tolerance allows, integrated.
-        growth = energy_growth(
-            V, booked, series.t, late=LATE_FRACTION, allow_J=tol_pos * h,
-            floor_rel=GROWTH_REL_TOL,
-        )  # fmt: skip
+        growth = ev.growth(vmax)
     else:
-        disc = discrete_audit(
-            V, f, period_steps=sampling.period_steps, h=h, rel_tol=tol_rel,
-            abs_tol_W=POS_ABS_TOL_W, roundoff=ROUNDOFF,
-        )  # fmt: skip
         # Sampled: V is judged at the sample instants (inside a hold it may rise, THEORY 8),
         # each period allowed its per-period tolerance.
-        P, m = sampling.period_steps, disc.periods
-        at = np.arange(m + 1) * P
-        per_period = np.concatenate([[0.0], booked[1 : m * P + 1].reshape(m, P).sum(axis=1)])
-        growth = energy_growth(
-            V[at], per_period, series.t[at], late=LATE_FRACTION,
-            allow_J=np.concatenate([[0.0], disc.tol_J]), floor_rel=GROWTH_REL_TOL,
-        )  # fmt: skip
-    coverage = audited_fraction(audited, None if disc is None else disc.covered)
-    if disc is None or audited.any():
+        disc, growth = ev.discrete(vmax)
+    coverage = ev.coverage(None if disc is None else disc.periods)
+    if disc is None or stats.n_audited:
         closed = bool(rel_rms <= tol_rel)  # the stencil audit, where stencils fit
     else:
         closed = bool(disc.residual_rel <= DISCRETE_CLOSURE_TOL)
-    if disc is None:
-        violated = bool(positive.any())
-    else:
-        violated = disc.increasing > 0
+    violated = positive if disc is None else disc.increasing > 0
     violated = violated or growth.excess_J > 0
-    saturated_steps = int(np.count_nonzero(series.saturated[1:]))
     conditions = preconditions(
         strategy=form.strategy,
         kf=np.asarray(form.gains.kf),
         load_mass=scene.params.load_mass,
         load_mass_estimate=scene.params.load_mass_estimate,
         V_positive_definite=pd if found else None,
-        saturated_steps=saturated_steps,
+        saturated_steps=ev.saturated_steps(),
         joint_power_injection=float(form.gains.joint_power_injection),
         sampling=sampling,
     )
@@ -469,23 +452,24 @@ def decide(
         diverged=diverged, found=found, positive_definite=pd, closed=closed,
         coverage=coverage, violated=violated, unmet=unmet,
     )  # fmt: skip
+    V_range = (stats.V_min, stats.V_max, stats.V_end) if stats.n else (np.nan,) * 3
     stab, evidence = stability(
-        diverged=diverged, growth=growth, cycle=cycle, V=V, converged_at_s=converged_at,
-        spectral_radius=spectral_radius,
+        diverged=diverged, growth=growth, cycle=cycle, V_range=V_range,
+        converged_at_s=converged_at, spectral_radius=spectral_radius,
     )  # fmt: skip
     return Verdict(
         verdict=verdict,
-        V0=float(V[0]) if V.size else float("nan"),
-        V_end=float(V[-1]) if V.size else float("nan"),
-        V_min=float(np.min(V)) if V.size else float("nan"),
-        max_dVdt=float(np.max(dVdt[audited])) if audited.any() else float("nan"),
-        frac_steps_dVdt_positive=float(np.mean(positive)) if V.size else 0.0,
-        first_violation_s=first,
-        max_violation_W=float(np.max(excess[audited]) + 0.0) if positive.any() else 0.0,
+        V0=stats.V0,
+        V_end=stats.V_end,
+        V_min=stats.V_min if stats.n else float("nan"),
+        max_dVdt=stats.max_dVdt if stats.n_audited else float("nan"),
+        frac_steps_dVdt_positive=stats.n_positive / stats.n if stats.n else 0.0,
+        first_violation_s=stats.first_violation_s,
+        max_violation_W=stats.max_excess + 0.0 if positive else 0.0,
         audit_residual_rel_rms=rel_rms,
-        audit_residual_rel_max=rel_max,
+        audit_residual_rel_max=stats.rel_max,
         audit_tolerance=tol_rel,
-        mujoco_energy_mismatch=mismatch,
+        mujoco_energy_mismatch=stats.energy_mismatch,
         converged_at_s=converged_at,
         V_hessian_min_eig=min_eig,
         V_hessian_max_eig=max_eig,
