@@ -101,6 +101,16 @@ Tolerances and why:
   of max V - min V (realistic_sensor decays to its noise floor without settling).
 * Convergence: tool speeds below 1e-3 m/s and 1e-2 rad/s and tool positions within 1e-3 m of
   their final values, from ``converged_at_s`` to the end of the run.
+
+Streaming: every statistic and piece of evidence above is accumulated block by block
+(`AuditStatistics`, monitor/statistics.py, with an `EvidenceStream`,
+monitor/evidence_stream.py), so a run keeps bounded windows of its states; `decide` takes a
+whole series (fed as one block) or the statistics a run accumulated, with bit-identical
+results. The growth's round-off floor GROWTH_REL_TOL * max|V| is subtracted once from the
+largest rise beyond its allowance (max|V| is known at the end only). A run that ends before
+its planned length has no late-quarter growth and no limit-cycle swing ratio (its planned
+last quarter never came): diverged runs are ``diverged`` whatever they are; for a Ctrl-C'd
+run ``stability`` rests on convergence and decay only.
 """
 
 from __future__ import annotations
