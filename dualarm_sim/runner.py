@@ -196,7 +196,7 @@ def run(
     # kept in the monitor's window (its rows follow the window's).
     seen = sampled  # (the rows are monitor.seen: the window may be reallocated)
     path = setup.controller.references.path
-    track = None if path is None else TrackingRecord(path, setup.home.p_1, setup.home.R_1)
+    track = None if path is None else TrackingRecord(path, setup.home.p_1, setup.home.R_1, h)
 
     def observe(k: int) -> None:
         monitor.observe(data, k)

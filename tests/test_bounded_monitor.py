@@ -412,3 +412,39 @@ def test_streamed_evidence_equals_the_whole_array_definitions(
     aud = series.audited & np.isfinite(f["dVdt"])
     assert ev.coverage(m) == evidence.audited_fraction(aud, want_d.covered)
     assert ev.saturated_steps() == int(np.count_nonzero(series.saturated[1:]))
+
+
+@pytest.fixture(scope="module")
+def transport(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    """pp_transport for 2.5 s (moving from 1 s on), whole history."""
+    scenario = load_scenario("pp_transport", ["run.duration=2.5"])
+    return run(scenario, out_dir=tmp_path_factory.mktemp("transport") / "run", keep_series=True)
+
+
+@pytest.mark.parametrize("block", [1, 97, 500, 10**6])
+def test_streamed_tracking_equals_the_whole_array_figures(transport: RunResult, block: int) -> None:
+    """TrackingRecord fed in blocks of any length gives tracking_figures' numbers on the
+    whole arrays (its definition): the extrema and the lag exactly, the rms to 1e-12
+    relative (its sums are added in another order than numpy's means)."""
+    from dualarm_sim.monitor.tracking import TrackingRecord, tracking_figures
+
+    result = transport
+    mon, setup = result.monitor, result.setup
+    n = mon.n_observed
+    path = setup.controller.references.path
+    assert path is not None
+    internal = np.sum(mon.F_s[:n, :3] * mon.R[:n, 0, :, 2], axis=1)
+    args = (mon.t[:n], mon.p[:n, 0], mon.R[:n, 0])
+    want = tracking_figures(path, *args, setup.home.p_1, setup.home.R_1, internal)
+    record = TrackingRecord(path, setup.home.p_1, setup.home.R_1, series_h(result))
+    for lo in range(0, n, block):
+        sl = slice(lo, lo + block)
+        record.add(*(a[sl] for a in args), internal[sl])
+    got = record.figures()
+    assert want["lag_s"] is not None and want["lag_s"] > 0  # the lag search found a delay
+    assert set(got) == set(want)
+    for key, value in want.items():
+        if key.endswith("rms_m"):
+            assert got[key] == pytest.approx(value, rel=1e-12), key
+        else:
+            assert got[key] == value, key
