@@ -448,3 +448,44 @@ def test_streamed_tracking_equals_the_whole_array_figures(transport: RunResult, 
             assert got[key] == pytest.approx(value, rel=1e-12), key
         else:
             assert got[key] == value, key
+
+
+def test_streamed_growth_of_a_growing_run_and_of_one_that_ends_early() -> None:
+    """Synthetic V that grows late (an unstable-looking run): the streamed growth, late rise
+    and limit cycle equal evidence.py's on the whole arrays; a run that ends before its
+    planned length reports no late rise (0) and no swing ratio (NaN), never a made-up one."""
+    from dualarm_sim.monitor import evidence
+    from dualarm_sim.monitor.evidence_stream import EvidenceStream
+
+    n, h = 1000, 1e-3
+    t = np.arange(n) * h
+    V = 1.0 + np.where(t > 0.6, (t - 0.6) * 5.0, -t) + 0.01 * np.sin(40 * t)
+    booked = np.zeros(n)
+    booked[300] = 0.05  # a booked jump: taken off V_net
+    allow = np.full(n, 1e-6)
+    saturated = t > 0.7
+
+    def stream(upto: int, block: int) -> EvidenceStream:
+        ev = EvidenceStream(
+            h=h, n_planned=n, late=0.25, floor_rel=1e-6, period_steps=None, rel_tol=1e-3,
+            abs_tol_W=1e-9, roundoff=1e-13,
+        )  # fmt: skip
+        for lo in range(0, upto, block):
+            hi = min(lo + block, upto)
+            ev.rows(V[lo:hi], np.ones(hi - lo, bool), saturated[lo:hi], {})
+            ev.judged(V[lo:hi], booked[lo:hi], allow[lo:hi])
+        return ev
+
+    want = evidence.energy_growth(V, booked, t, late=0.25, allow_J=allow, floor_rel=1e-6)
+    cycle = evidence.limit_cycle(V, saturated, late=0.25, min_saturated=0.1, min_decay=0.5)
+    assert want.late_rel > 0.5 and cycle.found  # not vacuous: both would call it unstable
+    for block in (1, 33, n):
+        ev = stream(n, block)
+        got = ev.growth(float(np.max(np.abs(V))))
+        assert (got.rise_J, got.at_s, got.late_rise_J) == (want.rise_J, want.at_s, want.late_rise_J)
+        assert got.excess_J == pytest.approx(want.excess_J, abs=1e-12 * want.scale_J)
+        assert ev.limit_cycle(min_saturated=0.1, min_decay=0.5) == cycle
+    early = stream(700, 50)
+    assert early.growth(float(np.max(np.abs(V[:700])))).late_rise_J == 0.0
+    short = early.limit_cycle(min_saturated=0.1, min_decay=0.5)
+    assert np.isnan(short.decay) and not short.found
