@@ -1,4 +1,4 @@
-"""Per-step cost of the pipeline, side by side in one run (medians of repeats, us/step).
+"""Per-step cost of the pipeline and the fixed costs of a run, side by side in one run.
 
     python benchmarks/bench_pipeline.py [--steps 2000] [--repeats 7] [--integrator RK4]
 
@@ -10,11 +10,17 @@ Rows, all on pp_hold's scene, each for the python and the compiled backend
                        its per-step quantities from the python scratch MjData, or "C monitor":
                        from the dualarm.monitor sensor plugin inside the step)
   runner, no sinks     runner.run with logging off (its stepping loop only)
+  runner + MCAP        + the MCAP sink (encoded and written on its writer thread)
   full pipeline        runner.run with MCAP + Rerun (save) sinks (its stepping loop only)
 The runner rows on the compiled backend use the C monitor; "[compiled, py monitor]" rows
 run the compiled law with the Python reference monitor (runner.run compiled_monitor=False).
 "x raw" is us/step over raw mj_step's (median of per-round ratios, which a drifting machine
 load affects less than the medians); "raw/x" its inverse (the fraction of raw speed).
+Then the fixed costs of a 1-s pp_hold run with MCAP + Rerun (python backend; what a run
+spends outside its step loop, median of repeats, ms and as a fraction of the 1-s step loop):
+scene build, home IK, target reachability, monitor init, sink header and opens, sinks close
+(drain + Rerun flush), the verdict's equilibrium search and Hessian, and `dualarm run`'s
+report.png.
 The machines are shared and noisy: read the ratios, not the absolute numbers.
 """
 
@@ -24,18 +30,40 @@ import argparse
 import statistics
 import tempfile
 import time
+from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import mujoco
 
+import dualarm_sim.build as build
+import dualarm_sim.runner as runner
+import dualarm_sim.sinks as sinks_module
 from dualarm_sim.build import setup_run
 from dualarm_sim.controllers.execution import control_callback
+from dualarm_sim.monitor import verdict
 from dualarm_sim.monitor.energy_monitor import EnergyMonitor
 from dualarm_sim.monitor.in_step import InStepObserver
 from dualarm_sim.monitor.lyapunov import LyapunovForm
+from dualarm_sim.recording import mcap_sink, recorder, report, rerun_sink
 from dualarm_sim.runner import run
 from dualarm_sim.scenario import load_scenario
 from dualarm_sim.sinks import make_recorder
+
+# (module or class, attribute, label): the fixed-cost stages, timed by wrapping them.
+FIXED_STAGES: tuple[tuple[Any, str, str], ...] = (
+    (build, "build_scene", "scene build (MJCF compile)"),
+    (build, "home_frames", "home IK"),
+    (build, "_check_targets_reachable", "target reachability"),
+    (build, "initial_data", "initial state"),
+    (runner, "EnergyMonitor", "monitor init"),
+    (sinks_module, "run_header", "recording header (.mjb)"),
+    (mcap_sink.McapSink, "open", "MCAP open (preamble, scene)"),
+    (rerun_sink.RerunSink, "open", "Rerun open (blueprint, static)"),
+    (recorder.Recorder, "close", "sinks close (drain, flush)"),
+    (verdict, "potential_hessian", "equilibrium + Hessian"),
+)
 
 
 def main() -> None:
@@ -97,11 +125,13 @@ def main() -> None:
 
         return prepare
 
-    def runner_loop(backend: str, sinks: bool, c_monitor: bool = True):
+    def runner_loop(backend: str, rerun: str | None, c_monitor: bool = True):
         def prepare():
             def go() -> float:  # runner.run's own wall time: its stepping loop only
                 with tempfile.TemporaryDirectory() as tmp:
-                    recorder = (lambda s, d: make_recorder(s, d, rerun="save")) if sinks else None
+                    recorder = (
+                        None if rerun is None else (lambda s, d: make_recorder(s, d, rerun=rerun))
+                    )
                     result = run(
                         scenarios[backend], out_dir=Path(tmp), sinks=recorder,
                         compiled_monitor=c_monitor,
@@ -116,9 +146,14 @@ def main() -> None:
     rows += [(f"law [{b}]", law(b, False)) for b in ("python", "compiled")]
     rows += [(f"law + monitor [{b}]", law(b, True)) for b in ("python", "compiled")]
     rows += [("law + monitor [compiled, C monitor]", law("compiled", True, True))]
-    for name, sinks in (("runner, no sinks", False), ("full pipeline (MCAP+Rerun)", True)):
-        rows += [(f"{name} [{b}]", runner_loop(b, sinks)) for b in ("python", "compiled")]
-        rows += [(f"{name} [compiled, py monitor]", runner_loop("compiled", sinks, False))]
+    loops = (
+        ("runner, no sinks", None),
+        ("runner + MCAP", "off"),
+        ("full pipeline (MCAP+Rerun)", "save"),
+    )
+    for name, rerun in loops:
+        rows += [(f"{name} [{b}]", runner_loop(b, rerun)) for b in ("python", "compiled")]
+        rows += [(f"{name} [compiled, py monitor]", runner_loop("compiled", rerun, False))]
     # Rounds: every row once per round, so a change of the machine's load hits all rows alike.
     samples: dict[str, list[float]] = {name: [] for name, _ in rows}
     for _ in range(args.repeats):
@@ -133,6 +168,59 @@ def main() -> None:
     for name, us in samples.items():
         ratio = statistics.median(u / r for u, r in zip(us, raw_us, strict=True))
         print(f"{name:40s} {statistics.median(us):9.1f} {ratio:7.2f} {1 / ratio:7.2f}")
+    fixed_costs(args.integrator, args.repeats)
+
+
+def _timed(fn: Callable[..., Any], label: str, times: dict[str, float]) -> Callable[..., Any]:
+    def wrapper(*a: Any, **k: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            times[label] += time.perf_counter() - t0
+
+    return wrapper
+
+
+def fixed_costs(integrator: str, repeats: int) -> None:
+    """What a 1-s run with MCAP + Rerun spends outside its step loop, stage by stage."""
+    scenario = load_scenario("pp_hold", ["run.duration=1", f"model.integrator={integrator}"])
+    samples: dict[str, list[float]] = defaultdict(list)
+    for rep in range(repeats + 1):  # the first warms the imports and caches, not counted
+        times: dict[str, float] = defaultdict(float)
+        saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in FIXED_STAGES]
+        for owner, attr, label in FIXED_STAGES:
+            setattr(owner, attr, _timed(getattr(owner, attr), label, times))
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                result = run(
+                    scenario,
+                    out_dir=Path(tmp) / "run",
+                    sinks=lambda s, d: make_recorder(s, d, rerun="save"),
+                )
+                t1 = time.perf_counter()
+                report.make_report(Path(tmp) / "run" / "run.mcap", Path(tmp) / "report.png")
+                times["report.png (dualarm run)"] = time.perf_counter() - t1
+        finally:
+            for owner, attr, fn in saved:
+                setattr(owner, attr, fn)
+        loop = result.summary["wall_time_s"]
+        times["step loop (1000 steps)"] = loop
+        times["runner.run outside the loop"] = (t1 - t0) - loop
+        if rep:
+            for label, v in times.items():
+                samples[label].append(v)
+    loop = statistics.median(samples["step loop (1000 steps)"])
+    print(f"\nfixed costs of a 1-s pp_hold run, MCAP + Rerun, median of {repeats}")
+    print(f"{'':32s} {'ms':>9s} {'x loop':>7s}")
+    for label in [lab for _, _, lab in FIXED_STAGES] + [
+        "runner.run outside the loop",
+        "report.png (dualarm run)",
+        "step loop (1000 steps)",
+    ]:
+        ms = statistics.median(samples[label]) * 1e3
+        print(f"{label:32s} {ms:9.1f} {ms / 1e3 / loop:7.2f}")
 
 
 if __name__ == "__main__":

@@ -28,8 +28,9 @@ from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor, Mo
 from dualarm_sim.monitor.in_step import InStepObserver
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.monitor.preconditions import Sampling
-from dualarm_sim.monitor.tracking import tracking_figures
-from dualarm_sim.monitor.verdict import Verdict, decide
+from dualarm_sim.monitor.statistics import AuditStatistics
+from dualarm_sim.monitor.tracking import TrackingRecord
+from dualarm_sim.monitor.verdict import Verdict, audit_statistics, decide
 from dualarm_sim.native.backend import CompiledStepper
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.scenario import Scenario, ScenarioError, scenario_to_toml
@@ -83,20 +84,22 @@ class RunResult:
     run_dir: Path | None
     monitor: EnergyMonitor
     setup: RunSetup
-    series: MonitorSeries
+    series: MonitorSeries | None  # None unless run with keep_series=True
     verdict: Verdict
 
 
 def control_rows(
     setup: RunSetup, monitor: EnergyMonitor, rows: range, seen: np.ndarray | None = None
 ) -> np.ndarray:
-    """/control rows of the given states, fields in CONTROL_FIELDS order, (n, 91).
+    """/control rows of the given states (in the monitor's window), CONTROL_FIELDS order,
+    (n, 91).
 
-    ``seen`` (n_states, 6) [N, N m]: per state, the wrench the law's output in force was
-    computed from (sampled mode: the sensor chain's output at the latest sample); None means
-    the law sees the true F_s at every state (continuous mode).
+    ``seen`` (window rows, 6) [N, N m]: per row of the monitor's window, the wrench the law's
+    output in force was computed from (sampled mode: the sensor chain's output at the latest
+    sample; `EnergyMonitor.seen`); None means the law sees the true F_s at every state
+    (continuous mode).
     """
-    sl = slice(rows.start, rows.stop)
+    sl = monitor.local(rows)
     sp = setup.controller.references.gather_at(monitor.segment[sl], monitor.t[sl])
     p, R = monitor.p[sl], monitor.R[sl]
     errors = []
@@ -147,15 +150,21 @@ def run(
     progress: Callable[[int, int], None] | None = None,
     write_files: bool = True,
     compiled_monitor: bool = True,
+    keep_series: bool = False,
 ) -> RunResult:
     """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
 
-    ``sinks(setup, run_dir)`` returns a recorder (with ``append``, ``pose_due``,
-    ``append_pose``, ``close``) or None; ``progress(step, n_steps)`` is called every 100 steps.
+    ``sinks(setup, run_dir)`` returns a recorder (with ``append_block``, ``pose_due``,
+    ``append_pose``, ``close``; a `Recorder`) or None; rows reach it a block at a time.
+    ``progress(step, n_steps)`` is called every 100 steps.
     ``write_files=False``: no run directory (``run_dir`` is None, ``out_dir`` must be None),
     nothing is written but what ``sinks`` write; the result is in memory.
     ``compiled_monitor``: feed the monitor from the monitor sensor plugin when the model has
     one (compiled backend; monitor/in_step.py); False = the Python reference path.
+    ``keep_series``: the monitor keeps every state, so ``result.series`` and
+    ``result.monitor.series()`` hold the whole run (memory ~1 kB per state); by default it
+    keeps a bounded window, ``result.series`` is None, and the verdict is computed from
+    statistics accumulated block by block (the same numbers, bit for bit).
     Raises ScenarioError before anything is written if the scenario cannot run or ``out_dir``
     already holds a run, is a file or lies under one.
     """
@@ -180,12 +189,19 @@ def run(
     sampled = setup.stepper.mode == "sampled"
     monitor = EnergyMonitor(
         scene, setup.controller, setup.controller.references, form,
-        n_steps=setup.n_steps, sampled=sampled,
+        n_steps=setup.n_steps, sampled=sampled, keep_series=keep_series,
     )  # fmt: skip
-    recorder = sinks(setup, run_dir) if sinks is not None else None
     h = float(model.opt.timestep)
-    # Sampled mode: the wrench each held output was computed from, per state (NaN: none yet).
-    seen = np.full((setup.n_steps + 1, 6), np.nan) if sampled else None
+    sampling = _sampling(setup)
+    stats = audit_statistics(
+        scenario.model.integrator, h, n_planned=setup.n_steps + 1, sampling=sampling
+    )
+    recorder = sinks(setup, run_dir) if sinks is not None else None
+    # Sampled mode: the wrench each held output was computed from, per state (NaN: none yet),
+    # kept in the monitor's window (its rows follow the window's).
+    seen = sampled  # (the rows are monitor.seen: the window may be reallocated)
+    path = setup.controller.references.path
+    track = None if path is None else TrackingRecord(path, setup.home.p_1, setup.home.R_1, h)
 
     # The monitor sensor's rows carry no constraint force; a friction loss is a constraint at
     # every state, so such models are observed on the Python path (joint limits are handled
@@ -206,15 +222,37 @@ def run(
             scratch = monitor.scratch if feed is None else feed.kinematics(data)
             recorder.append_pose(round(k * h * 1e9), _body_poses(scratch))
 
+    # The held samples wait here until the monitor holds their state's row (the compiled
+    # monitor's rows arrive a buffer at a time, monitor/in_step.py); every row is written
+    # before `ready` can hand it out.
+    pending_seen: list[tuple[int, np.ndarray]] = []
+
+    def flush_seen() -> None:
+        while pending_seen and pending_seen[0][0] < monitor.n_observed:
+            j, value = pending_seen.pop(0)
+            monitor.seen[j - monitor.base] = value
+
     def emit() -> None:
         rows = monitor.ready()
+        if len(rows):
+            sl = monitor.local(rows)
+            fields = {name: v[sl] for name, v in monitor.fields.items()}
+            stats.feed(
+                fields, monitor.audited[sl], monitor.speed[sl], monitor.p[sl],
+                monitor.saturated[sl],
+            )  # fmt: skip
+            if track is not None:  # moving targets: how the pair followed the load path
+                F_s, R = monitor.F_s[sl], monitor.R[sl]
+                internal = np.sum(F_s[:, :3] * R[:, 0, :, 2], axis=1)  # as /control
+                track.add(monitor.t[sl], monitor.p[sl, 0], R[:, 0], internal)
         if recorder is not None and len(rows):
             topics = {
                 "/monitor": monitor.monitor_rows(rows),
-                "/control": control_rows(setup, monitor, rows, seen),
+                "/control": control_rows(setup, monitor, rows, monitor.seen if seen else None),
             }
-            for i, j in enumerate(rows):
-                recorder.append(round(j * h * 1e9), {t: v[i] for t, v in topics.items()})
+            # the same nanosecond grid as round(j * h * 1e9) per step
+            t_ns = np.rint(np.arange(rows.start, rows.stop) * h * 1e9).astype(np.int64)
+            recorder.append_block(t_ns, topics)
 
     status, reason, diverged_at, steps = "completed", None, None, 0
     stepper = setup.stepper
@@ -230,17 +268,18 @@ def run(
             for k in range(setup.n_steps):
                 setup.controller.set_time(k * h)
                 stepper.step(model, data, k)
-                if seen is not None:  # state k's held sample (taken in step k if due)
+                if seen:  # state k's held sample (taken in step k if due)
                     if isinstance(stepper, SampledStepper):
-                        seen[k] = stepper.seen
+                        pending_seen.append((k, stepper.seen))
                     elif isinstance(stepper, CompiledStepper):
-                        seen[k] = stepper.seen(data)
+                        pending_seen.append((k, stepper.seen(data)))
                 steps = k + 1
                 reason = divergence(data)
                 if reason is not None:
                     status, diverged_at = "diverged", steps * h
                     break
                 observe(steps)
+                flush_seen()
                 emit()
                 if progress is not None and steps % 100 == 0:
                     progress(steps, setup.n_steps)
@@ -251,16 +290,19 @@ def run(
     finally:
         if feed is not None:
             feed.finish(data, steps, diverged=status == "diverged")
-        if seen is not None and steps:
-            seen[steps] = seen[steps - 1]  # the last state still holds the last sample
+        flush_seen()
+        if sampled and steps and steps < monitor.n_observed:  # (a diverged last state: not)
+            r = steps - monitor.base  # the last state still holds the last sample
+            monitor.seen[r] = monitor.seen[r - 1]
         monitor.finish()
         emit()
         if recorder is not None:
             recorder.close(status)
-    series = monitor.series()
     verdict, summary = conclude(
-        setup, monitor, form, status, reason, diverged_at, steps, wall, data.qpos.copy(), seen
-    )
+        setup, monitor, form, status, reason, diverged_at, steps, wall, data.qpos.copy(),
+        monitor.seen if seen else None, stats=stats, track=track,
+    )  # fmt: skip
+    series = monitor.series() if keep_series else None
     if run_dir is not None:
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if progress is not None:
@@ -279,12 +321,17 @@ def conclude(
     wall: float,
     q_final: np.ndarray,
     seen: np.ndarray | None = None,
+    *,
+    stats: AuditStatistics | None = None,
+    track: TrackingRecord | None = None,
 ) -> tuple[Verdict, dict[str, Any]]:
     """The verdict and the summary of a finished run (the monitor finished and read), from
-    the runner or from a rolled-out sweep point (sweep/rollout.py): one definition of both."""
+    the runner or from a rolled-out sweep point (sweep/rollout.py): one definition of both.
+    ``stats``: the statistics accumulated block by block (a bounded monitor); None = from the
+    monitor's whole series (``keep_series``). ``track``: a load path's tracking record."""
     scene, h = setup.scene, float(setup.scene.model.opt.timestep)
     verdict = decide(
-        monitor.series(),
+        monitor.series() if stats is None else stats,
         form=form,
         scene=scene,
         final_setpoint=setup.controller.references.setpoint_at(steps * h),
@@ -294,7 +341,9 @@ def conclude(
         diverged=status == "diverged",
         sampling=_sampling(setup),
     )
-    summary = _summary(setup, monitor, verdict, status, reason, diverged_at, steps, wall, seen)
+    summary = _summary(
+        setup, monitor, verdict, status, reason, diverged_at, steps, wall, seen, track
+    )
     return verdict, summary
 
 
@@ -340,28 +389,20 @@ def _summary(
     steps: int,
     wall: float,
     seen: np.ndarray | None,
+    track: TrackingRecord | None,
 ) -> dict[str, Any]:
     sc = setup.scenario
     k = monitor.n_observed - 1
     row = control_rows(setup, monitor, range(k, k + 1), seen)[0]
-    saturated_steps = int(np.count_nonzero(monitor.saturated[1 : k + 1]))
+    saturated_steps = monitor.n_saturated
     offsets, o = {}, 0
     for name, width in CONTROL_FIELDS:
         offsets[name] = slice(o, o + width)
         o += width
     extra: dict[str, Any] = {}
-    path = setup.controller.references.path
-    if path is not None:  # moving targets: how the pair followed the load path
-        n = k + 1
-        internal = np.sum(monitor.F_s[:n, :3] * monitor.R[:n, 0, :, 2], axis=1)  # as /control
-        extra["tracking"] = tracking_figures(
-            path, monitor.t[:n], monitor.p[:n, 0], monitor.R[:n, 0], setup.home.p_1,
-            setup.home.R_1, internal,
-        )  # fmt: skip
-    jumps = [
-        {"t_s": float(monitor.t[j]), "dV_J": float(monitor.fields["P_setpoint"][j] * monitor.h)}
-        for j in np.flatnonzero(monitor.fields["P_setpoint"])
-    ]
+    if track is not None:
+        extra["tracking"] = track.figures()
+    jumps = [{"t_s": float(t), "dV_J": float(dV)} for t, dV in monitor.setpoint_jumps if dV != 0.0]
     return {
         "scenario": sc.name,
         "verdict": verdict.verdict,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import time
 from typing import Any
 
 from dualarm_sim.scenario import ScenarioError
@@ -91,6 +92,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     from dualarm_sim.sweep.execute import SweepSpec, local_cores, plan_sweep, run_sweep
     from dualarm_sim.sweep.maps import REDUCTIONS, default_pairs, make_maps
+    from dualarm_sim.sweep.throughput import Throughput, raw_step_rate
+
+    t_start = time.perf_counter()
+
+    def wall_s() -> float:
+        """The command's wall time so far [s] (planning and the raw measurement included)."""
+        return time.perf_counter() - t_start
 
     if args.samples is None and args.seed is not None:
         raise ScenarioError("--seed", "--seed: only with --samples N")
@@ -124,6 +132,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
+    # One core's raw mj_step on this model, measured before the workers start (throughput.py).
+    raw_rate = raw_step_rate(plan.base, *plan.scenarios[:1])
     counts: dict[str, int] = {}
     with Progress(*columns, console=out, disable=args.quiet) as bar:
         task = bar.add_task("", total=len(plan.points))
@@ -157,12 +167,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"{result.n_done}/{result.n_points} points in the table ({result.n_new} run now, "
         f"{result.wall_time_s:.1f} s); verdicts: {verdicts}"
     )
-    if result.n_new and result.wall_time_s > 0:
-        out.print(
-            f"throughput: {result.n_new / result.wall_time_s:.2f} points/s, "
-            f"{result.physics_steps / result.wall_time_s:.0f} physics steps/s (whole sweep)"
-        )
     out.print(f"table: {result.table}")
+    if result.n_new:
+        cores = 1 if workers == 0 and not args.scheduler else max(workers, 1)
+        rate = Throughput(result.n_new, result.n_steps_new, wall_s(), cores, raw_rate)
+        out.print(rate.line())
     for note in result.notes:
         out.print(f"note: {note}")
     if result.interrupted:

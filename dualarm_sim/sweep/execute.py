@@ -323,7 +323,7 @@ def run_point(scenario: Scenario) -> dict[str, Any]:
     with _RUN_LOCK:
         t0 = time.perf_counter()  # not counting the wait for another thread's run
         try:
-            summary = run(scenario).summary  # in memory: no sinks, nothing written
+            summary = run(scenario, keep_series=False).summary  # in memory, bounded: no sinks
         except ScenarioError as err:  # the build refuses this point: a result
             row.update(verdict=ERROR, status=ERROR)
             errors.append(_one_line(err))
@@ -332,6 +332,7 @@ def run_point(scenario: Scenario) -> dict[str, Any]:
             errors.append(_one_line(err))
         else:
             row.update({key: summary.get(key) for key in SUMMARY_COLUMNS})
+            row["steps"] = summary["steps"]  # for the throughput report, not the table
         if row["status"] not in (ERROR, FAILED):
             _add_linearization(row, scenario, errors)
         row["wall_time_s"] = time.perf_counter() - t0
@@ -582,6 +583,8 @@ class SweepResult:
     wall_time_s: float = 0.0
     physics_steps: int = 0  # steps run by this call's points (completed or up to divergence)
     notes: list[str] = field(default_factory=list)
+    n_steps_new: int = 0
+    """Physics steps run by this call's points."""
 
     @property
     def complete(self) -> bool:
@@ -673,6 +676,7 @@ def run_sweep(
         counts=dict(sorted(counts.items())),
         wall_time_s=time.perf_counter() - t0,
         notes=notes,
+        n_steps_new=n_steps,
     )
 
 
