@@ -2,22 +2,26 @@
 
     python benchmarks/bench_native.py [--steps 2000] [--rounds 15]
 
-For each integrator: the plain model (motors, no callback, ctrl 0) and the compiled model
-(the law plugin driving the same actuators) step 2000 steps alternately, ``--rounds`` times;
-the printed ratio is the median of the per-round ratios, which a drifting machine load
-affects far less than separate medians. The issue's target: <= 1.10 on both integrators.
+For each integrator: the plain model (motors, no callback, ctrl 0), the compiled law alone
+(the law plugin driving the same actuators) and the compiled model as runs use it (the law
+plus the monitor's sensor plugin, monitor/in_step.py) step 2000 steps alternately,
+``--rounds`` times; each printed ratio is the median of the per-round ratios, which a drifting
+machine load affects far less than separate medians. The issue's target for the law: <= 1.10
+on both integrators.
 Last, the cost of one law evaluation: paired mj_forward on the two models, the difference.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 
 import mujoco
 
-from dualarm_sim.build import setup_run
+from dualarm_sim.build import initial_data, setup_run
+from dualarm_sim.native.backend import compiled_scene
 from dualarm_sim.scenario import load_scenario
 
 
@@ -34,7 +38,10 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=15)
     args = parser.parse_args()
     print(f"pp_hold, 1 ms, {args.steps} steps x {args.rounds} rounds, mujoco {mujoco.__version__}")
-    print(f"{'integrator':14s} {'raw us':>8s} {'compiled us':>12s} {'ratio':>7s}")
+    print(
+        f"{'integrator':14s} {'raw us':>8s} {'law us':>8s} {'ratio':>7s}"
+        f" {'law+sensor us':>14s} {'ratio':>7s}"
+    )
     for integrator in ("RK4", "implicitfast"):
         setups = {
             b: setup_run(
@@ -44,16 +51,24 @@ def main() -> None:
             )
             for b in ("python", "compiled")
         }
-        raw: list[float] = []
-        compiled: list[float] = []
+        py = setups["python"]
+        law_scene = compiled_scene(
+            py.scene, py.controller, py.controller.references.at(0.0), monitor_sensor=False
+        )
+        setups["law"] = dataclasses.replace(
+            py, scene=law_scene, data=initial_data(py.scenario, law_scene)
+        )
+        times: dict[str, list[float]] = {b: [] for b in ("python", "law", "compiled")}
         for _ in range(args.rounds):
-            for backend, out in (("python", raw), ("compiled", compiled)):
+            for backend, out in times.items():
                 s = setups[backend]
                 out.append(_loop(s.scene.model, s.data, args.steps))
-        ratio = statistics.median(c / r for r, c in zip(raw, compiled, strict=True))
+        raw = times["python"]
+        law = statistics.median(c / r for r, c in zip(raw, times["law"], strict=True))
+        full = statistics.median(c / r for r, c in zip(raw, times["compiled"], strict=True))
         print(
-            f"{integrator:14s} {statistics.median(raw):8.1f} {statistics.median(compiled):12.1f}"
-            f" {ratio:7.3f}"
+            f"{integrator:14s} {statistics.median(raw):8.1f} {statistics.median(times['law']):8.1f}"
+            f" {law:7.3f} {statistics.median(times['compiled']):14.1f} {full:7.3f}"
         )
     # One law evaluation: mj_forward (one actuation stage) on the two models, paired.
     setups = {

@@ -100,11 +100,13 @@ def compiled_scene(
     sampled: tuple[int, int] | None = None,
     sensor: SensorParams | None = None,
     external_follower: bool = False,
+    monitor_sensor: bool = True,
 ) -> Scene:
     """The scene with the arms' actuators driven by the law plugin configured for
     ``controller`` (its gains and class, its references' load path if any), starting from
     ``setpoint``; ``sampled`` = (period_steps, delay_steps) and ``sensor`` make it a digital
-    controller (mjcf.law_config).
+    controller (mjcf.law_config). ``monitor_sensor``: also the monitor's sensor plugin
+    (monitor/in_step.py); False only to measure the law alone (benchmarks/bench_native.py).
 
     Raises ValueError (one line, MuJoCo's compiler message) for a configuration the plugin
     refuses.
@@ -129,7 +131,9 @@ def compiled_scene(
         path=controller.references.path,
     )
     # the monitor's per-step quantities come from a sensor plugin beside the law (in_step.py)
-    xml = with_monitor_sensor(with_law_plugin(scene.xml, config, names), sites)
+    xml = with_law_plugin(scene.xml, config, names)
+    if monitor_sensor:
+        xml = with_monitor_sensor(xml, sites)
     model = compile_model(xml)
     for arm in scene.arms:  # same elements in the same order: every handle still holds
         for i in arm.actuator_ids:
