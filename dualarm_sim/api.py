@@ -96,6 +96,10 @@ def _recorder_factory(names: Collection[str]) -> Callable[[Any, Path | None], An
     return sinks
 
 
+#: Most physics steps `run` keeps whole in memory (``keep_series=True``, ~1 kB per step).
+KEEP_SERIES_MAX_STEPS = 2_000_000
+
+
 def run(
     scenario: Scenario | str | Path,
     overrides: Overrides = (),
@@ -114,7 +118,8 @@ def run(
     Returns a `RunResult`: ``summary`` (summary.json's dict), ``series`` (the monitor's
     per-step series), ``verdict``, ``monitor``, ``setup``, ``run_dir``.
     ``keep_series=False``: the monitor keeps a bounded window only (memory flat in run
-    length; ``series`` is None), with the same summary and verdict.
+    length; ``series`` is None), with the same summary and verdict; ``keep_series=True`` is
+    refused above `KEEP_SERIES_MAX_STEPS` steps (DualArmError, before anything runs).
     Raises `ScenarioError` (a `DualArmError`) before anything is written for bad input.
     """
     if isinstance(sinks, str):
@@ -125,6 +130,14 @@ def run(
     if out_dir is not None and not sinks:
         raise DualArmError("out_dir", "out_dir: only with sinks (e.g. sinks=('files',))")
     resolved = resolve_scenario(scenario, overrides)
+    steps = round(resolved.run.duration / resolved.model.timestep)
+    if keep_series and steps > KEEP_SERIES_MAX_STEPS:
+        raise DualArmError(
+            "keep_series",
+            f"keep_series: the whole series of {steps} physics steps (~1 kB each) is kept in "
+            f"memory only up to {KEEP_SERIES_MAX_STEPS} steps; pass keep_series=False (the "
+            "summary and verdict are the same, the series live in the MCAP with sinks)",
+        )
     return runner.run(  # looked up at call time (tests may stand in for it)
         resolved,
         out_dir=Path(out_dir) if out_dir is not None else None,

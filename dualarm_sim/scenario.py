@@ -55,9 +55,12 @@ __all__ = [
 DEFAULT_SCENARIO = "pp_hold"
 _REL_TOL = 1e-9  # relative tolerance of the "integer multiple of model.timestep" checks
 # Most physics steps one run may take (run.duration / model.timestep), checked before anything
-# is allocated or written: the energy monitor keeps ~2.8 kB per step in memory today (its
-# series, for the verdict), so the bound is ~2.8 GB, and ~200 s of wall time at 200 us/step.
-MAX_STEPS = 1_000_000
+# is allocated or written. A run's memory is flat in its length (the monitor keeps bounded
+# windows) except 1 byte per step (the saturated flags): 100 MB at the bound; its MCAP grows
+# by ~1 kB per step (/monitor and /control at every step). 1e8 steps is 28 hours at 1 kHz,
+# ~1.5 h of wall time at the compiled pipeline's ~50 us/step. (The Python API's
+# ``keep_series=True`` keeps ~1 kB per step in memory: `api.KEEP_SERIES_MAX_STEPS`.)
+MAX_STEPS = 100_000_000
 _SHOW_CHARS = 80  # a value longer than this is cut in error messages (one line, readable)
 
 
@@ -517,7 +520,7 @@ class Scenario:
         c, dt, T = self.controller, self.model.timestep, self.run.duration
         if T / dt > MAX_STEPS:
             what = f"<= {MAX_STEPS} physics steps ({_g(MAX_STEPS * dt)} s at model.timestep = "
-            what += f"{_g(dt)} s; the monitor keeps every step in memory) [s]"
+            what += f"{_g(dt)} s; scenario.MAX_STEPS) [s]"
             _fail("run.duration", what, T)
         if c.mode == "sampled":
             if c.rate_hz * dt > 1.0 + _REL_TOL:

@@ -74,3 +74,14 @@ def test_controller_is_an_abstract_base_class() -> None:
 def test_the_package_is_typed() -> None:
     assert (Path(dualarm_sim.__file__).parent / "py.typed").is_file()
     assert set(dualarm_sim.__all__) >= {"run", "DualArmError", "ScenarioError", "load_scenario"}
+
+
+def test_keep_series_is_refused_past_its_bound_before_anything_runs(tmp_path) -> None:
+    """A whole series is ~1 kB per step in memory: past api.KEEP_SERIES_MAX_STEPS the API
+    refuses keep_series=True (one line, naming the fix), before anything runs."""
+    from dualarm_sim.api import KEEP_SERIES_MAX_STEPS
+
+    duration = (KEEP_SERIES_MAX_STEPS + 1) * 1e-3
+    with pytest.raises(dualarm_sim.DualArmError, match="pass keep_series=False") as info:
+        dualarm_sim.run("pp_hold", [f"run.duration={duration}"])
+    assert info.value.field == "keep_series" and "\n" not in str(info.value)
