@@ -71,6 +71,23 @@ def test_no_crossing_exits_3_and_writes_json(tmp_path, capsys) -> None:
     assert payload["mujoco_version"]
 
 
+def test_plot_draws_rho_against_the_parameter(tmp_path, capsys) -> None:
+    """--plot writes the picture (rho against the parameter, sweep.maps.plot_margin, whose
+    structure tests/test_sweep.py checks) from the scan; a --plot under a file is refused
+    before the search (exit 2, nothing written)."""
+    png = tmp_path / "plots" / "margin.png"
+    args = ["margin", "pp_hold", "--param", "model.ks", "--range", "1e4:1e5", "--points", "2",
+            "--set", "model.integrator=Euler", "--no-simulate"]  # fmt: skip
+    assert cli.main([*args, "--plot", str(png)]) == 3
+    assert (
+        png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"wrote {png}" in capsys.readouterr().out
+    )
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert cli.main([*args, "--plot", str(blocker / "m.png")]) == 2
+    assert "--plot" in capsys.readouterr().err and not (blocker.parent / "m.png").exists()
+
+
 @pytest.mark.parametrize(
     "args, field",
     [

@@ -1,5 +1,6 @@
-"""``dualarm margin``: the stability boundary along one parameter (`margin`), printed and as
-JSON. Exit 0 when a boundary was found, 3 when no crossing lies in the range, 2 on bad input
+"""``dualarm margin``: the stability boundary along one parameter (`margin`), printed, as
+JSON and as a picture (rho against the parameter with the boundary, `sweep.maps.plot_margin`).
+Exit 0 when a boundary was found, 3 when no crossing lies in the range, 2 on bad input
 (ScenarioError, handled by the CLI)."""
 
 from __future__ import annotations
@@ -89,8 +90,11 @@ def cmd_margin(args: argparse.Namespace) -> int:
     """``dualarm margin``: search, print, optionally write JSON; exit 0 / 3."""
     from rich.console import Console
 
+    from dualarm_sim.paths import refuse_file_in_path
     from dualarm_sim.scenario import DEFAULT_SCENARIO
 
+    if args.plot:  # refused before the search, not after it
+        refuse_file_in_path(Path(args.plot).parent, "--plot")
     result = margin(
         args.scenario or DEFAULT_SCENARIO,
         args.param,
@@ -109,7 +113,32 @@ def cmd_margin(args: argparse.Namespace) -> int:
         payload = {**result.as_dict(), **versions()}
         Path(args.json).write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
         out.print(f"wrote {args.json}")
+    if args.plot:
+        draw_margin(result, Path(args.plot), overrides=args.set)
+        out.print(f"wrote {args.plot}")
     return EXIT_FOUND if result.found else EXIT_NO_CROSSING
+
+
+def draw_margin(result: Margin, path: Path, *, overrides: list[str]) -> None:
+    """rho [-] against the parameter: every scanned value and the final bracket, rho = 1,
+    and the boundary (a vertical line) when one was found; log x when the range spans more
+    a decade or more of positive values. Written to ``path`` (PNG)."""
+    from dualarm_sim.sweep.maps import plot_margin
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    points = {p.value: p.spectral_radius for p in result.scan}
+    if result.bracket is not None and result.bracket_rho is not None:
+        points.update(zip(result.bracket, result.bracket_rho, strict=True))
+    values = sorted(points)
+    lo, hi = result.range
+    log_x = lo > 0 and hi / lo >= 10
+    caption = f"{result.scenario}; " + (", ".join(overrides) if overrides else "no overrides")
+    where = f"boundary {result.boundary:.6g}" if result.boundary is not None else "no crossing"
+    plot_margin(
+        values, [points[v] for v in values], result.boundary, param=result.param,
+        log_x=log_x, title=f"dualarm margin {result.param}: {where}", caption_text=caption,
+        out=path,
+    )  # fmt: skip
 
 
 def add_margin_parser(sub: Any) -> argparse.ArgumentParser:
@@ -133,6 +162,9 @@ def add_margin_parser(sub: Any) -> argparse.ArgumentParser:
         help="override a scenario field (repeatable)",
     )  # fmt: skip
     p.add_argument("--json", metavar="FILE", help="write every number here")
+    p.add_argument(
+        "--plot", metavar="PNG", help="draw rho against the parameter with the boundary here"
+    )
     p.add_argument(
         "--rtol", type=float, default=DEFAULT_RTOL,
         help=f"bisect until the bracket is this narrow, relative (default {DEFAULT_RTOL:g})",
