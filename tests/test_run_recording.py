@@ -146,10 +146,11 @@ def test_replay_of_a_real_run_equals_the_live_recording(tmp_path) -> None:
 def test_kill_9_mid_run_leaves_a_readable_mcap_and_replay_recovers_it(tmp_path) -> None:
     """SIGKILL mid-run: the MCAP has no summary, but everything up to the last flushed block is
     readable (loss bounded by one 1000-step block, i.e. 1 s at 1 kHz) and `dualarm replay`
-    recovers it and says so."""
+    recovers it and says so. The run is long (300 s of simulation) so that it is still running
+    when the kill comes, however fast the compiled pipeline steps it."""
     out = tmp_path / "killed"
     proc = subprocess.Popen(
-        [*DUALARM, "run", "pp_hold", "--set", "run.duration=30", "--out", str(out), "--quiet",
+        [*DUALARM, "run", "pp_hold", "--set", "run.duration=300", "--out", str(out), "--quiet",
          "--rerun", "off"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ},
     )  # fmt: skip
