@@ -286,10 +286,11 @@ def test_rerun_recording_holds_markers_arrow_labels_and_axes(runs, tmp_path) -> 
     replay_to_rerun(runs["violated"] / "run.mcap", save=violated, spawn=False)
     cases = [(rec, rows, 0), (read_run(runs["violated"] / "run.mcap"), temporal_rows(violated), 10)]
     for recorded, n_rows, least in cases:
-        # a marker at every audited step with dV/dt > 1 nW (certified runs may have a few:
-        # the verdict's tolerance adds a relative term), many in the violated run
+        # a marker at every audited step with dV/dt - P_ref > 1 nW (certified runs may have a
+        # few: the verdict's tolerance adds a relative term), many in the violated run
         audited = recorded.field("/monitor", "audited") > 0.5
-        positive = int(np.sum(audited & (recorded.field("/monitor", "dVdt") > 1e-9)))
+        net = recorded.field("/monitor", "dVdt") - recorded.field("/monitor", "P_ref")
+        positive = int(np.sum(audited & (net > 1e-9)))
         assert n_rows.get("/markers/dVdt_positive", 0) == positive >= least
 
 
@@ -343,3 +344,28 @@ def test_report_header_shows_stability_and_audited_fraction_when_the_summary_has
     texts = _texts(draw_report(read_run(runs["pp"] / "run.mcap"), summary))
     assert any("stability: stable (test value)" in t for t in texts)
     assert any("audited fraction: 0.988" in t for t in texts)
+
+
+def test_positive_markers_judge_dVdt_against_the_reference_power(tmp_path) -> None:
+    """While the targets move, dV/dt > 0 is expected (THEORY 7: the claim is dV/dt <= P_ref),
+    so the crosses mark dV/dt - P_ref > 1 nW, as the verdict judges: a carried load with
+    thousands of steps of dV/dt > 1 nW gets none of them but where dV/dt - P_ref is."""
+    from rerun.chunk import RrdReader
+
+    from dualarm_sim.recording import replay_to_rerun
+
+    path = "targets.path=[{t = 0.1, offset = [0, 0, 0]}, {t = 0.6, offset = [0, 0, 0.05]}]"
+    out = _record(tmp_path, "pp_transport", "run.duration=0.7", path)
+    rec = read_run(out / "run.mcap")
+    audited = rec.field("/monitor", "audited") > 0.5
+    dVdt, P_ref = rec.field("/monitor", "dVdt"), rec.field("/monitor", "P_ref")
+    assert np.sum(audited & (dVdt > 1e-9)) > 100  # V rises while the load is carried
+    rrd = tmp_path / "t.rrd"
+    replay_to_rerun(out / "run.mcap", save=rrd, spawn=False)
+    crosses = sum(
+        chunk.num_rows
+        for chunk in RrdReader(rrd).stream()
+        if not chunk.is_static and chunk.entity_path == "/markers/dVdt_positive"
+    )
+    assert crosses == int(np.sum(audited & (dVdt - P_ref > 1e-9)))
+    assert crosses < np.sum(audited & (dVdt > 1e-9)) / 10

@@ -7,7 +7,8 @@ have different units is split in two entities, ``control/pose_error_leader/posit
 name is one escaped path part, so MuJoCo's ``/`` prefixes do not create a transform
 hierarchy); geom ``g`` of that body -> ``world/leader\\/base/g``; geoms fixed in the world ->
 ``world/static_geoms/<geom>``. Derived, for looking at: ``markers/setpoint_jump`` (V just after
-a setpoint step), ``markers/dVdt_positive`` (audited steps with dV/dt > `POSITIVE_DVDT_W`),
+a setpoint step), ``markers/dVdt_positive`` (audited steps with dV/dt - P_ref > `POSITIVE_DVDT_W`: the
+verdict's sign test, passivity from the reference port while targets move),
 ``markers/residual_audited`` (the residual at audited steps only: the samples the audit
 judges; the excluded ones, e.g. at setpoint jumps, would set the scale), ``markers/V_end``
 (V's final value as a line across the run, sent at the end: the value V settles to; PF's V
@@ -215,7 +216,7 @@ PLOT_TABS: tuple[tuple[str, tuple[PlotSpec, ...]], ...] = (
                      ("monitor/V", "monitor/V_kinetic", "monitor/V_potential", V_END,
                       SETPOINT_MARKERS)),
             PlotSpec("power [W]: dV/dt measured vs predicted + booked terms "
-                     f"(crosses: audited dV/dt > {POSITIVE_DVDT_W:g} W)",
+                     f"(crosses: audited dV/dt - P_ref > {POSITIVE_DVDT_W:g} W)",
                      ("monitor/dVdt", "monitor/dVdt_predicted",
                       *(f"monitor/{t}" for t in BOOKED_TERMS), POSITIVE_MARKERS), "RightBottom"),
             PlotSpec("power-balance residual [W], audited steps only", (AUDITED_RESIDUAL,)),

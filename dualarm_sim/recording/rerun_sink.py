@@ -7,7 +7,7 @@
   `rerun_blueprint.field_parts`), sent with one `send_columns` call per entity per chunk;
   series names with units and explicit colours logged once (static `SeriesLines`).
 - Derived from the same rows, per chunk: markers at setpoint jumps (V) and at audited steps
-  with dV/dt > `POSITIVE_DVDT_W`, an ``events`` text log, and the sensed force as an arrow at
+  with dV/dt - P_ref > `POSITIVE_DVDT_W`, an ``events`` text log, and the sensed force as an arrow at
   the follower's sensor at every pose sample (a pose sample's time is a step's time).
 - Timeline ``sim_time``: a duration timeline of simulation time.
 - The blueprint of `rerun_blueprint.build_blueprint`.
@@ -377,7 +377,7 @@ class RerunSink:
         )  # fmt: skip
         rec.log(
             POSITIVE_MARKERS,
-            rr.SeriesPoints(names=[f"dV/dt > {POSITIVE_DVDT_W:g} W, audited [W]"],
+            rr.SeriesPoints(names=[f"dV/dt - P_ref > {POSITIVE_DVDT_W:g} W, audited [W]"],
                             colors=[(255, 60, 60)], markers=["cross"], marker_sizes=[4.0]),
             static=True,
         )  # fmt: skip
@@ -465,7 +465,11 @@ class RerunSink:
                 rec.send_columns(AUDITED_RESIDUAL, indexes=time,
                                  columns=rr.Scalars.columns(scalars=residual[idx, 0]))  # fmt: skip
         if dVdt is not None and audited is not None:
-            idx = np.flatnonzero((audited[:, 0] > 0.5) & (dVdt[:, 0] > POSITIVE_DVDT_W))
+            # the verdict's sign test: dV/dt against the reference port's power (THEORY 7;
+            # P_ref = 0 with fixed targets, and in recordings made before it existed)
+            P_ref = self._column(block, "/monitor", "P_ref")
+            net = dVdt[:, 0] - (0.0 if P_ref is None else P_ref[:, 0])
+            idx = np.flatnonzero((audited[:, 0] > 0.5) & (net > POSITIVE_DVDT_W))
             if idx.size:
                 time = [rr.TimeColumn(TIMELINE, duration=block.t_ns[idx].astype("timedelta64[ns]"))]
                 rec.send_columns(POSITIVE_MARKERS, indexes=time,
