@@ -7,8 +7,9 @@ have different units is split in two entities, ``control/pose_error_leader/posit
 name is one escaped path part, so MuJoCo's ``/`` prefixes do not create a transform
 hierarchy); geom ``g`` of that body -> ``world/leader\\/base/g``; geoms fixed in the world ->
 ``world/static_geoms/<geom>``. Derived, for looking at: ``markers/setpoint_jump`` (V just after
-a setpoint step), ``markers/dVdt_positive`` (audited steps with dV/dt - P_ref > `POSITIVE_DVDT_W`: the
-verdict's sign test, passivity from the reference port while targets move),
+a setpoint step), ``markers/dVdt_positive`` (audited steps with dV/dt - P_ref >
+`POSITIVE_DVDT_W`: the verdict's sign test, passivity from the reference port while targets
+move),
 ``markers/residual_audited`` (the residual at audited steps only: the samples the audit
 judges; the excluded ones, e.g. at setpoint jumps, would set the scale), ``markers/V_end``
 (V's final value as a line across the run, sent at the end: the value V settles to; PF's V

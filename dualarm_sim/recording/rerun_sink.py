@@ -7,8 +7,8 @@
   `rerun_blueprint.field_parts`), sent with one `send_columns` call per entity per chunk;
   series names with units and explicit colours logged once (static `SeriesLines`).
 - Derived from the same rows, per chunk: markers at setpoint jumps (V) and at audited steps
-  with dV/dt - P_ref > `POSITIVE_DVDT_W`, an ``events`` text log, and the sensed force as an arrow at
-  the follower's sensor at every pose sample (a pose sample's time is a step's time).
+  with dV/dt - P_ref > `POSITIVE_DVDT_W`, an ``events`` text log, and the sensed force as an
+  arrow at the follower's sensor at every pose sample (a pose sample's time is a step's time).
 - Timeline ``sim_time``: a duration timeline of simulation time.
 - The blueprint of `rerun_blueprint.build_blueprint`.
 
