@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from dualarm_sim.recording.mcap_read import read_run
 from dualarm_sim.recording.report import (
     AUDITED_TITLE,
+    IN_HOLD_LABEL,
     draw_report,
     load_summary,
     make_report,
@@ -150,11 +151,15 @@ def test_report_draws_every_booked_term_the_desired_and_steady_force_and_the_mar
     F_star = next(line for line in force.get_lines() if line.get_label().startswith("F*"))
     np.testing.assert_allclose(F_star.get_ydata(), 5.0)  # kf = 1, F_d = 10 N: exact
     summary = json.loads((runs["violated"] / "summary.json").read_text())
+    # a sampled run: the verdict judges V per control period (THEORY 8); the first in-hold
+    # rise of dV/dt is drawn apart, as reported but not judged
     first = [line for line in power.get_lines() if line.get_label() == "first violation"]
-    assert first == [] or first[0].get_xdata()[0] == summary["first_violation_s"]
+    assert first == [] or first[0].get_xdata()[0] == summary["discrete_first_increase_s"]
     V_ax = next(ax for title, ax in axes.items() if title.startswith("Lyapunov"))
     marker = next(line for line in V_ax.get_lines() if line.get_label() == "first violation")
-    assert marker.get_xdata()[0] == summary["first_violation_s"]
+    assert marker.get_xdata()[0] == summary["discrete_first_increase_s"]
+    in_hold = next(line for line in V_ax.get_lines() if line.get_label() == IN_HOLD_LABEL)
+    assert in_hold.get_xdata()[0] == summary["first_violation_s"]
 
     pf = _figure(runs["pf"])
     V_ax = next(ax for ax in _axes(pf) if ax.get_title(loc="left").startswith("Lyapunov"))

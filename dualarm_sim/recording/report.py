@@ -40,6 +40,7 @@ from .mcap_read import RecordedRun, read_run
 
 VERDICT_COLOURS = {
     "certified": "#2e7d32",
+    "consistent": "#558b2f",
     "inconclusive": "#607d8b",
     "indefinite": "#f9a825",
     "violated": "#ef6c00",
@@ -136,9 +137,30 @@ def markers(run: RecordedRun, summary: dict[str, Any] | None) -> list[Marker]:
     if controller.get("strategy") == "pf":
         for step in controller.get("force_steps", []):
             out.append(Marker(float(step["t"]), "F_d step", "#00838f", ":"))
-    if summary is not None and summary.get("first_violation_s") is not None:
-        out.append(Marker(float(summary["first_violation_s"]), "first violation", "#c62828", "-"))
+    if summary is not None:
+        first, in_hold = _first_violation(summary)
+        if first is not None:
+            out.append(Marker(first, "first violation", "#c62828", "-"))
+        if in_hold is not None:
+            out.append(Marker(in_hold, IN_HOLD_LABEL, "#9e9e9e", ":"))
     return sorted(out, key=lambda m: m.t_s)
+
+
+IN_HOLD_LABEL = "first in-hold dV/dt > 0 (not judged)"
+
+
+def _first_violation(summary: dict[str, Any]) -> tuple[float | None, float | None]:
+    """(the first violation the verdict judges, the first in-hold rise it only reports) [s].
+
+    Continuous mode judges dV/dt at every audited step (``first_violation_s``). Sampled mode
+    judges V over each control period (``discrete_first_increase_s``, THEORY 8); a rise of
+    dV/dt inside a hold interval (``first_violation_s`` there) is reported, not judged."""
+    first = summary.get("first_violation_s")
+    first = None if first is None else float(first)
+    if summary.get("mode") != "sampled":
+        return first, None
+    per_period = summary.get("discrete_first_increase_s")
+    return (None if per_period is None else float(per_period)), first
 
 
 def relative_residual(run: RecordedRun) -> tuple[np.ndarray, np.ndarray, float]:
@@ -170,7 +192,13 @@ def header_lines(summary: dict[str, Any] | None) -> tuple[str, str, list[str]]:
     lines = [
         f"V0 -> V_end: {_fmt(summary.get('V0'))} -> {_fmt(summary.get('V_end'))} J    "
         f"max dV/dt: {_fmt(summary.get('max_dVdt'))} W    "
-        f"first violation: {_fmt(summary.get('first_violation_s'), '.4g', ' s')}",
+        f"first violation: {_fmt(_first_violation(summary)[0], '.4g', ' s')}"
+        + (
+            f" (per period; first in-hold dV/dt > 0, not judged: "
+            f"{_fmt(summary.get('first_violation_s'), '.4g', ' s')})"
+            if summary.get("mode") == "sampled"
+            else ""
+        ),
         f"audit residual (rel. rms): {_fmt(summary.get('audit_residual_rel_rms'))} "
         f"vs tolerance {_fmt(summary.get('audit_tolerance'))}    "
         f"audited fraction: {_fmt(summary.get('audited_fraction'))}    "
