@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -198,8 +199,14 @@ def run(
     )
     recorder = sinks(setup, run_dir) if sinks is not None else None
     # Sampled mode: the wrench each held output was computed from, per state (NaN: none yet),
-    # kept in the monitor's window (its rows follow the window's).
-    seen = sampled  # (the rows are monitor.seen: the window may be reallocated)
+    # kept in the monitor's window (monitor.seen: its rows follow the window's).
+    held_sample: Callable[[], np.ndarray] | None = None  # chosen once, read every step
+    if isinstance(setup.stepper, SampledStepper):
+        python_stepper = setup.stepper
+        held_sample = lambda: python_stepper.seen  # noqa: E731
+    elif isinstance(setup.stepper, CompiledStepper) and setup.stepper.mode == "sampled":
+        compiled_stepper = setup.stepper
+        held_sample = lambda: compiled_stepper.seen(data)  # noqa: E731
     path = setup.controller.references.path
     track = None if path is None else TrackingRecord(path, setup.home.p_1, setup.home.R_1, h)
 
@@ -225,11 +232,11 @@ def run(
     # The held samples wait here until the monitor holds their state's row (the compiled
     # monitor's rows arrive a buffer at a time, monitor/in_step.py); every row is written
     # before `ready` can hand it out.
-    pending_seen: list[tuple[int, np.ndarray]] = []
+    pending_seen: deque[tuple[int, np.ndarray]] = deque()
 
     def flush_seen() -> None:
         while pending_seen and pending_seen[0][0] < monitor.n_observed:
-            j, value = pending_seen.pop(0)
+            j, value = pending_seen.popleft()
             monitor.seen[j - monitor.base] = value
 
     def emit() -> None:
@@ -248,7 +255,7 @@ def run(
         if recorder is not None and len(rows):
             topics = {
                 "/monitor": monitor.monitor_rows(rows),
-                "/control": control_rows(setup, monitor, rows, monitor.seen if seen else None),
+                "/control": control_rows(setup, monitor, rows, monitor.seen if sampled else None),
             }
             # the same nanosecond grid as round(j * h * 1e9) per step
             t_ns = np.rint(np.arange(rows.start, rows.stop) * h * 1e9).astype(np.int64)
@@ -268,11 +275,8 @@ def run(
             for k in range(setup.n_steps):
                 setup.controller.set_time(k * h)
                 stepper.step(model, data, k)
-                if seen:  # state k's held sample (taken in step k if due)
-                    if isinstance(stepper, SampledStepper):
-                        pending_seen.append((k, stepper.seen))
-                    elif isinstance(stepper, CompiledStepper):
-                        pending_seen.append((k, stepper.seen(data)))
+                if held_sample is not None:  # state k's held sample (taken in step k if due)
+                    pending_seen.append((k, held_sample()))
                 steps = k + 1
                 reason = divergence(data)
                 if reason is not None:
@@ -300,7 +304,7 @@ def run(
             recorder.close(status)
     verdict, summary = conclude(
         setup, monitor, form, status, reason, diverged_at, steps, wall, data.qpos.copy(),
-        monitor.seen if seen else None, stats=stats, track=track,
+        monitor.seen if sampled else None, stats=stats, track=track,
     )  # fmt: skip
     series = monitor.series() if keep_series else None
     if run_dir is not None:
