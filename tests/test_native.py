@@ -565,3 +565,26 @@ def test_info_says_which_backend_and_why(tmp_path) -> None:
     missing = str(tmp_path / "libnothing.so")
     line = info(env={**os.environ, loader.ENV_OVERRIDE: missing})
     assert "python (auto: compiled law library not built" in line and missing in line
+
+
+def test_copying_data_does_not_leak_the_plugin_cache() -> None:
+    """mj_copyData calls the plugin's copy callback, which once allocated a fresh ~40 KB
+    config cache over the destination's own each time. 5000 copies would then grow the
+    resident set by ~200 MB; the bound, 40 MB, leaves room for allocator noise."""
+
+    def rss_mb() -> float:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    setup = setup_run(
+        load_scenario("pf_hold", ["controller.mode=sampled", "controller.backend=compiled"])
+    )
+    model, src = setup.scene.model, setup.data
+    dest = mujoco.MjData(model)
+    mujoco.mj_copyData(dest, model, src)
+    before = rss_mb()
+    for _ in range(5000):
+        mujoco.mj_copyData(dest, model, src)
+    assert rss_mb() - before < 40.0
+    mujoco.mj_step(model, dest)  # the copy still runs the closed loop
+    assert np.all(np.isfinite(dest.qpos))

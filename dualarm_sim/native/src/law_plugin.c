@@ -411,7 +411,12 @@ static void law_destroy(mjData* d, int instance) {
 }
 
 static void law_copy(mjData* dest, const mjModel* m, const mjData* src, int instance) {
-  law_init(m, dest, instance);
+  // mj_copyData gives dest back its own plugin_data before this call: keep that cache (it
+  // re-reads the configuration when the model changes, refresh); allocating one here each
+  // time leaked ~40 KB per copy. Allocate only if dest has none or holds src's pointer.
+  if (!dest->plugin_data[instance] || dest->plugin_data[instance] == src->plugin_data[instance]) {
+    law_init(m, dest, instance);
+  }
 }
 
 static void law_reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data,
