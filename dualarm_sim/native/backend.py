@@ -382,8 +382,8 @@ def actuation_scratch(
     ``setpoint`` written (the law is evaluated at scratch's state); sampled (``setpoint``
     None), the step marked as sampled already, so the plugin outputs the torque it holds (the
     one held during the step that ended at this state; law_plugin.c's ``o_flag``, right after
-    the step counter at SETPOINT_SIZE, for a plugin without an external follower wrench, as
-    the runner builds it). A written ``setpoint`` is taken as given (already carried along a
+    the step counter, which follows the setpoint and, if configured, the external follower
+    wrench). A written ``setpoint`` is taken as given (already carried along a
     load path to the state's time): the scratch's ``follow`` flag is cleared. Returns False
     (nothing done) for a model without the plugin.
     """
@@ -393,7 +393,9 @@ def actuation_scratch(
     adr, num = int(model.plugin_stateadr[instance]), int(model.plugin_statenum[instance])
     scratch.plugin_state[adr : adr + num] = data.plugin_state[adr : adr + num]
     if setpoint is None:
-        scratch.plugin_state[adr + SETPOINT_SIZE + 1] = 1.0  # o_flag: this step sampled
+        external = instance_config(model, instance)["follower_wrench"] == "external"
+        o_flag = SETPOINT_SIZE + (6 if external else 0) + 1  # read_config in law_plugin.c
+        scratch.plugin_state[adr + o_flag] = 1.0  # this step sampled: output the held torque
     else:
         scratch.plugin_state[adr : adr + SETPOINT_SIZE] = flat_setpoint(setpoint)
         follow = follow_index(model, instance)
