@@ -180,18 +180,8 @@ def run(
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "scenario.toml").write_text(scenario_to_toml(scenario))
         (run_dir / "model.xml").write_text(scene.xml)
-    form = LyapunovForm(
-        strategy=setup.controller.lyapunov,
-        gains=setup.controller.gains,
-        ks=scene.params.ks,
-        kr=scene.params.kr,
-        p_G_home=setup.home.p_G,
-    )
-    sampled = setup.stepper.mode == "sampled"
-    monitor = EnergyMonitor(
-        scene, setup.controller, setup.controller.references, form,
-        n_steps=setup.n_steps, sampled=sampled, keep_series=keep_series,
-    )  # fmt: skip
+    form, monitor = monitor_for(setup, keep_series=keep_series)
+    sampled = monitor.sampled
     h = float(model.opt.timestep)
     sampling = _sampling(setup)
     stats = audit_statistics(
@@ -312,6 +302,24 @@ def run(
     if progress is not None:
         progress(steps, setup.n_steps)
     return RunResult(summary, run_dir, monitor, setup, series, verdict)
+
+
+def monitor_for(setup: RunSetup, *, keep_series: bool) -> tuple[LyapunovForm, EnergyMonitor]:
+    """The Lyapunov form the controller's strategy audits (THEORY 4) and the energy monitor
+    of a run of ``setup``: one construction for the runner and rolled-out sweep points."""
+    scene = setup.scene
+    form = LyapunovForm(
+        strategy=setup.controller.lyapunov,
+        gains=setup.controller.gains,
+        ks=scene.params.ks,
+        kr=scene.params.kr,
+        p_G_home=setup.home.p_G,
+    )
+    monitor = EnergyMonitor(
+        scene, setup.controller, setup.controller.references, form,
+        n_steps=setup.n_steps, sampled=setup.stepper.mode == "sampled", keep_series=keep_series,
+    )  # fmt: skip
+    return form, monitor
 
 
 def conclude(

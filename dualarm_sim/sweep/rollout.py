@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any, TypeVar
 
 import mujoco
@@ -31,11 +30,9 @@ import numpy as np
 from mujoco import rollout
 
 from dualarm_sim.build import RunSetup, setup_run
-from dualarm_sim.monitor.energy_monitor import EnergyMonitor
 from dualarm_sim.monitor.in_step import final_row
-from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.native.monitor_mjcf import SensorLayout
-from dualarm_sim.runner import QVEL_RUNAWAY, conclude, divergence, run
+from dualarm_sim.runner import QVEL_RUNAWAY, conclude, divergence, monitor_for, run
 from dualarm_sim.scenario import Scenario
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -62,10 +59,8 @@ def can_roll_out(setup: RunSetup) -> bool:
 
 
 def _by_runner(scenario: Scenario) -> dict[str, Any]:
-    import tempfile
-
-    with tempfile.TemporaryDirectory(prefix="dualarm-sweep-") as tmp:
-        return run(scenario, out_dir=Path(tmp) / "run").summary
+    """A point that cannot be rolled out: the runner, in memory (no files, bounded monitor)."""
+    return run(scenario, write_files=False).summary
 
 
 def roll_out(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]]:
@@ -122,14 +117,14 @@ def _summarise(
     """The point's summary from its rollout: state (nstep, nstate) after each step, rows
     (nstep, nsensordata) the monitor sensor's (row k = state k)."""
     t0 = time.perf_counter()
-    scene, m = setup.scene, setup.scene.model
+    m = setup.scene.model
     layout = SensorLayout.of(m)
     assert layout is not None
     n = setup.n_steps
     rows = rows[:n, layout.adr : layout.adr + layout.dim]
-    a, b = _scratch(m), _scratch(m)
+    a, b = mujoco.MjData(m), mujoco.MjData(m)
     # The state after step n (never the start of a step): its row from a scratch evaluation,
-    # with the actuator force of step n - 1's first forward pass (sampled: the held torque).
+    # with the actuator force of step n - 1's first forward pass.
     mujoco.mj_setState(m, a, state[n - 2] if n >= 2 else x0, STATE_SPEC)
     mujoco.mj_forward(m, a)
     mujoco.mj_setState(m, b, state[n - 1], STATE_SPEC)
@@ -150,17 +145,8 @@ def _summarise(
         a.warning.number[:] = 0
         reason = divergence(a)
         status, diverged_at, q_final = "diverged", steps * h, a.qpos.copy()
-    form = LyapunovForm(
-        strategy=setup.controller.lyapunov,
-        gains=setup.controller.gains,
-        ks=scene.params.ks,
-        kr=scene.params.kr,
-        p_G_home=setup.home.p_G,
-    )
-    monitor = EnergyMonitor(
-        scene, setup.controller, setup.controller.references, form,
-        n_steps=n, sampled=setup.stepper.mode == "sampled",
-    )  # fmt: skip
+    # the whole series (keep_series): the rows arrive at once, not a block at a time
+    form, monitor = monitor_for(setup, keep_series=True)
     monitor.observe_rows(rows[:steps], 0, layout)
     if status == "completed":
         monitor.observe_rows(last[None], n, layout)
@@ -169,7 +155,3 @@ def _summarise(
     wall += time.perf_counter() - t0
     _, summary = conclude(setup, monitor, form, status, reason, diverged_at, steps, wall, q_final)
     return summary
-
-
-def _scratch(m: mujoco.MjModel) -> mujoco.MjData:
-    return mujoco.MjData(m)
