@@ -40,10 +40,6 @@ from dualarm_sim.kinematics import solve_site_pose
 ARM_NAMES: tuple[str, str] = ("leader", "follower")
 ARM_JOINTS: tuple[str, ...] = arms.CANONICAL_JOINTS
 ARM_BODIES: tuple[str, ...] = arms.CANONICAL_BODIES
-FLANGE_Z: float = 0.0996  # [m] UR5e DH d6: flange offset from the wrist-3 joint [UR-DH]
-# Joint angles [rad] that put the leader flange at (0.35, 0, 0.40) m pointing +x, elbow up,
-# smallest singular value of J = 0.139 (MUJOCO_NOTES). Initial guess for the home IK.
-Q_HOME_GUESS: np.ndarray = np.array(arms.UR_HOME_GUESS)
 BASE_GAP: float = 0.30  # [m] default base distance = BASE_GAP + both arms' home reach
 HOME_HEIGHT: float = 0.40  # [m] height of the load axis at home
 INTEGRATORS: dict[str, int] = {

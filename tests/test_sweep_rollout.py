@@ -68,5 +68,5 @@ def test_sweep_on_rollout_threads_equals_one_run_per_point(tmp_path: Path) -> No
     a = run_sweep(plan, tmp_path / "rollout", workers=0, rollout_threads=2)
     b = run_sweep(plan, tmp_path / "runner", workers=0, rollout_threads=0)
     assert a.complete and b.complete
-    assert a.physics_steps == b.physics_steps == 3 * 200  # 3 points x 0.2 s at 1 ms
+    assert a.n_steps_new == b.n_steps_new == 3 * 200  # 3 points x 0.2 s at 1 ms
     assert _rows(tmp_path / "rollout") == _rows(tmp_path / "runner")

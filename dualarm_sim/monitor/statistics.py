@@ -3,7 +3,7 @@
 `AuditStatistics` is fed the monitor's final rows in order, in blocks of any length
 (`feed`), and after `finish` holds every statistic `verdict.decide` rests on. The result does
 not depend on how the run was cut into blocks: feeding a whole series at once
-(`from_series`, what ``decide(series)`` does) and feeding it a block at a time (what the
+(what ``decide(series)`` does) and feeding it a block at a time (what the
 runner does) give bit-identical statistics. That is what lets a run of any length keep only
 bounded windows of its states (energy_monitor.py), the series living in the MCAP.
 
@@ -40,7 +40,6 @@ from typing import IO
 
 import numpy as np
 
-from dualarm_sim.monitor.energy_monitor import MonitorSeries
 from dualarm_sim.monitor.evidence_stream import EvidenceStream
 
 CHUNK = 4096  # [states] partition of the residual sums (fixed: independent of the blocks)
@@ -136,16 +135,6 @@ class AuditStatistics:
         self._spilled = 0  # states in the file
         self._converged: float | None = None
         self._finished = False
-
-    @classmethod
-    def from_series(
-        cls, series: MonitorSeries, **kwargs: float | tuple[float, float]
-    ) -> AuditStatistics:
-        """The statistics of a whole series, fed as one block."""
-        stats = cls(**kwargs)  # type: ignore[arg-type]
-        stats.feed(series.fields, series.audited, series.speed, series.p_tool, series.saturated)
-        stats.finish()
-        return stats
 
     # -- feeding ------------------------------------------------------------------------
     def feed(

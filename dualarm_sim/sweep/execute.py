@@ -581,10 +581,9 @@ class SweepResult:
     interrupted: bool
     counts: dict[str, int] = field(default_factory=dict)
     wall_time_s: float = 0.0
-    physics_steps: int = 0  # steps run by this call's points (completed or up to divergence)
     notes: list[str] = field(default_factory=list)
     n_steps_new: int = 0
-    """Physics steps run by this call's points."""
+    """Physics steps run by this call's points (completed, or up to a divergence)."""
 
     @property
     def complete(self) -> bool:
@@ -671,7 +670,6 @@ def run_sweep(
         n_points=len(plan.points),
         n_done=len(done),
         n_new=n_new,
-        physics_steps=n_steps,
         interrupted=interrupted,
         counts=dict(sorted(counts.items())),
         wall_time_s=time.perf_counter() - t0,

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from dualarm_sim.recording.report import VERDICT_COLOURS as REPORT_VERDICT_COLOURS
 from dualarm_sim.scenario import key_unit
 from dualarm_sim.sweep.execute import read_table
 from dualarm_sim.sweep.grid import cell_text
@@ -47,15 +48,8 @@ from dualarm_sim.sweep.grid import cell_text
 VERDICT_SEVERITY = (
     "certified", "consistent", "inconclusive", "indefinite", "violated", "diverged", "error",
 )  # fmt: skip
-VERDICT_COLOURS = {
-    "certified": "#2e7d32",
-    "consistent": "#9ccc65",
-    "inconclusive": "#90a4ae",
-    "indefinite": "#fbc02d",
-    "violated": "#ef6c00",
-    "diverged": "#b71c1c",
-    "error": "#6a1b9a",
-}
+# The report's verdict colours (one palette for every picture), plus a point that failed.
+VERDICT_COLOURS = {**REPORT_VERDICT_COLOURS, "error": "#6a1b9a"}
 REDUCTIONS = ("worst", "first")
 
 
