@@ -18,6 +18,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
+from typing import overload
 
 import numpy as np
 
@@ -199,8 +200,17 @@ class References:
         """`gather` carried by the path to the times t [s] (n,)."""
         return self.moving(self.gather(segments), t)
 
-    def index_at(self, t: float) -> int:
-        """Index of the segment active at time t [s] (a jump at t_j is active from t_j on)."""
+    @overload
+    def index_at(self, t: float) -> int: ...
+    @overload
+    def index_at(self, t: np.ndarray) -> np.ndarray: ...
+    def index_at(self, t: float | np.ndarray) -> int | np.ndarray:
+        """Index of the segment active at time t [s] (a jump at t_j is active from t_j on);
+        for an array of times, an int array of the same shape."""
+        if isinstance(t, np.ndarray):
+            if len(self.times) == 1:
+                return np.zeros(t.shape, dtype=int)
+            return np.searchsorted(self._times, t + 1e-9, side="right") - 1
         if len(self.times) == 1:
             return 0
         # Times are on the step grid; a 1 ns tolerance absorbs rounding of t.

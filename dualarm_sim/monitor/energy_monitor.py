@@ -334,23 +334,22 @@ class EnergyMonitor:
             if self.sampled:
                 ctrl = self._ctrl[b : b + c]
                 ctrl[:, self._dof_adr] = r[:, f["actuator_force"]][:, self._act]
-                for i in range(c):  # as observe: state 0 gets step 0's torque
-                    j = k + done + i
-                    if j == 1:
-                        self._ctrl[b + i - 1] = ctrl[i]
-                    elif j > 1:
-                        changed = np.any(ctrl[i] != self._previous_ctrl)
-                        w = j - self.base
-                        self.hold[w] = self.hold[w - 1] + int(changed)
-                    self._previous_ctrl = ctrl[i].copy()
+                # as observe, for the whole chunk at once: state 0 gets step 0's torque; from
+                # state 2 on, a new hold interval wherever the held torque changed
+                previous = np.concatenate([self._previous_ctrl[None], ctrl[:-1]])
+                changed = np.any(ctrl != previous, axis=1)
+                j0 = k + done  # state of the chunk's first row
+                if j0 <= 1 < j0 + c:
+                    self._ctrl[b + 1 - j0 - 1] = ctrl[1 - j0]
+                i0 = max(2 - j0, 0)  # first row whose state is >= 2
+                if i0 < c:
+                    w = j0 + i0 - self.base
+                    self.hold[w : w + c - i0] = self.hold[w - 1] + np.cumsum(changed[i0:])
+                self._previous_ctrl = ctrl[-1].copy()
             self._rows_constraints(r, f, k + done, b, data)
             t = np.arange(k + done, k + done + c) * self.h
             self.t[ks] = t
-            if len(self.references.times) == 1:
-                self.segment[ks] = 0
-            else:  # References.index_at, vectorised
-                times = np.asarray(self.references.times, dtype=float)
-                self.segment[ks] = np.searchsorted(times, t + 1e-9, side="right") - 1
+            self.segment[ks] = self.references.index_at(t)
             done += c
             self._observed = k + done
             if b + c == self._block:
