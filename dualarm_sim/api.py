@@ -24,6 +24,7 @@ from dualarm_sim.runner import RunResult
 from dualarm_sim.scenario import (
     Scenario,
     ScenarioError,
+    apply_override,
     load_scenario,
     parse_override,
     scenario_from_dict,
@@ -59,13 +60,7 @@ def with_overrides(scenario: Scenario, overrides: Sequence[str]) -> Scenario:
     """``scenario`` with ``--set`` style overrides ("model.ks=2e4") applied and re-validated."""
     raw = scenario_to_dict(scenario)
     for text in overrides:
-        path, value = parse_override(text)
-        node = raw
-        for part in path[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ScenarioError(part, f"override {text!r}: {part} is not a table")
-        node[path[-1]] = value
+        apply_override(raw, *parse_override(text))  # as load_scenario applies --set
     return scenario_from_dict(scenario.name, raw)
 
 

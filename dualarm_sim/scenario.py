@@ -44,6 +44,7 @@ __all__ = [
     "TargetStep",
     "TargetsConfig",
     "TestingConfig",
+    "apply_override",
     "list_scenarios",
     "load_scenario",
     "parse_override",
@@ -633,7 +634,8 @@ def parse_override(text: str) -> tuple[tuple[str, ...], Any]:
         raise ScenarioError("--set", msg) from None
 
 
-def _apply_override(raw: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
+def apply_override(raw: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
+    """Set the (parsed, `parse_override`) key path to value in a raw TOML-shaped dict."""
     node = raw
     for depth, part in enumerate(path[:-1]):
         node = node.setdefault(part, {})
@@ -675,7 +677,7 @@ def load_scenario(source: str | Path, overrides: Sequence[str] = ()) -> Scenario
             raise ScenarioError("", f"unknown scenario {_show(text)} (available: {names})")
     raw = _read_toml(path)
     for override in overrides:
-        _apply_override(raw, *parse_override(override))
+        apply_override(raw, *parse_override(override))
     return scenario_from_dict(path.stem, raw)
 
 
