@@ -539,6 +539,28 @@ def test_mcap_cut_mid_chunk_keeps_an_exact_prefix(live: dict, tmp_path: Path) ->
     assert {"/monitor", "/control", "/tf"} <= paths
 
 
+def test_mcap_ending_in_an_unpatched_chunk_length_is_recovered(live: dict, tmp_path: Path) -> None:
+    """A kill can land while the writer's last chunk record still carries a placeholder
+    length (it is patched when the chunk is finished): a record reaching far past the end of
+    the file is an incomplete tail, not a read of 2^64 bytes."""
+    data = live["mcap"].read_bytes()
+    whole = read_run(live["mcap"])
+    cut = tmp_path / "placeholder.mcap"
+    prefix = data[: int(len(data) * 0.6)]
+    end = read_run_prefix_end(cut, prefix)
+    cut.write_bytes(prefix[:end] + b"\x06" + (2**64 - 1).to_bytes(8, "little") + b"\x00" * 64)
+    run = read_run(cut)
+    assert run.recovered and 0 < run.n_steps < whole.n_steps and run.bytes_read == end
+    for topic, rows in live["rows"].items():
+        assert np.array_equal(bits(run.topics[topic]), bits(rows[: run.n_steps]))
+
+
+def read_run_prefix_end(path: Path, prefix: bytes) -> int:
+    """Where the last complete record of ``prefix`` ends (written to ``path`` to read it)."""
+    path.write_bytes(prefix)
+    return read_run(path).bytes_read
+
+
 # -- Rerun -----------------------------------------------------------------------------------
 
 

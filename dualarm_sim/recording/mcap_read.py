@@ -81,12 +81,17 @@ class RecordedRun:
 
 
 class _StrictReader:
-    """File wrapper that raises EndOfFile on a short read (a truncated record)."""
+    """File wrapper that raises EndOfFile on a short read (a truncated record), and before a
+    read past the end of the file (a killed writer's last chunk may still carry its
+    placeholder length, ~2^64)."""
 
-    def __init__(self, f: IO[bytes]) -> None:
+    def __init__(self, f: IO[bytes], size: int) -> None:
         self._f = f
+        self._size = size
 
     def read(self, n: int = -1) -> bytes:
+        if n is not None and n > self._size - self._f.tell():
+            raise EndOfFile()
         data = self._f.read(n)
         if n is not None and n > 0 and len(data) < n:
             raise EndOfFile()
@@ -155,7 +160,7 @@ def read_run(path: str | Path, *, recover: bool = True) -> RecordedRun:
     attachments: dict[str, bytes] = {}
     complete = False
     with path.open("rb") as f:
-        reader = StreamReader(_StrictReader(f), record_size_limit=None)  # type: ignore[arg-type]
+        reader = StreamReader(_StrictReader(f, total), record_size_limit=None)  # type: ignore[arg-type]
         try:
             for record in reader.records:
                 if isinstance(record, Message):
