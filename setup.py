@@ -24,6 +24,7 @@ SOURCES = [
     "dualarm_sim/native/src/law_path.c",
     "dualarm_sim/native/src/law_plugin.c",
     "dualarm_sim/native/src/monitor_plugin.c",
+    "dualarm_sim/native/src/step_block.c",
 ]
 
 

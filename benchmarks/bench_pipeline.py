@@ -12,8 +12,10 @@ Rows, all on pp_hold's scene, each for the python and the compiled backend
   runner, no sinks     runner.run with logging off (its stepping loop only)
   runner + MCAP        + the MCAP sink (encoded and written on its writer thread)
   full pipeline        runner.run with MCAP + Rerun (save) sinks (its stepping loop only)
-The runner rows on the compiled backend use the C monitor; "[compiled, py monitor]" rows
-run the compiled law with the Python reference monitor (runner.run compiled_monitor=False).
+The runner rows on the compiled backend use the C monitor and step whole blocks in C
+(native/step_block.py); "[compiled, per-step loop]" rows run the same with the runner's
+per-step Python loop (runner.run step_blocks=False, the reference), "[compiled, py monitor]"
+rows the compiled law with the Python reference monitor (runner.run compiled_monitor=False).
 "x raw" is us/step over raw mj_step's (median of per-round ratios, which a drifting machine
 load affects less than the medians); "raw/x" its inverse (the fraction of raw speed).
 Then the fixed costs of a 1-s pp_hold run with MCAP + Rerun (python backend; what a run
@@ -125,7 +127,7 @@ def main() -> None:
 
         return prepare
 
-    def runner_loop(backend: str, rerun: str | None, c_monitor: bool = True):
+    def runner_loop(backend: str, rerun: str | None, c_monitor: bool = True, blocks: bool = True):
         def prepare():
             def go() -> float:  # runner.run's own wall time: its stepping loop only
                 with tempfile.TemporaryDirectory() as tmp:
@@ -134,7 +136,7 @@ def main() -> None:
                     )
                     result = run(
                         scenarios[backend], out_dir=Path(tmp), sinks=recorder,
-                        compiled_monitor=c_monitor,
+                        compiled_monitor=c_monitor, step_blocks=blocks,
                     )  # fmt: skip
                     return result.summary["wall_time_s"]
 
@@ -153,6 +155,7 @@ def main() -> None:
     )
     for name, rerun in loops:
         rows += [(f"{name} [{b}]", runner_loop(b, rerun)) for b in ("python", "compiled")]
+        rows += [(f"{name} [compiled, per-step loop]", runner_loop("compiled", rerun, True, False))]
         rows += [(f"{name} [compiled, py monitor]", runner_loop("compiled", rerun, False))]
     # Rounds: every row once per round, so a change of the machine's load hits all rows alike.
     samples: dict[str, list[float]] = {name: [] for name, _ in rows}
@@ -164,10 +167,10 @@ def main() -> None:
         f"{args.integrator}, 1 ms, {args.steps} steps, median of {args.repeats} interleaved "
         f"rounds (ratios: median of the per-round ratios), mujoco {mujoco.__version__}"
     )
-    print(f"{'':40s} {'us/step':>9s} {'x raw':>7s} {'raw/x':>7s}")
+    print(f"{'':52s} {'us/step':>9s} {'x raw':>7s} {'raw/x':>7s}")
     for name, us in samples.items():
         ratio = statistics.median(u / r for u, r in zip(us, raw_us, strict=True))
-        print(f"{name:40s} {statistics.median(us):9.1f} {ratio:7.2f} {1 / ratio:7.2f}")
+        print(f"{name:52s} {statistics.median(us):9.1f} {ratio:7.2f} {1 / ratio:7.2f}")
     fixed_costs(args.integrator, args.repeats)
 
 

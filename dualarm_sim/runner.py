@@ -26,13 +26,15 @@ import dualarm_sim.paths as paths
 from dualarm_sim.build import RunSetup, sensor_params, setup_run
 from dualarm_sim.controllers.execution import SampledStepper, control_callback
 from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS, EnergyMonitor, MonitorSeries
-from dualarm_sim.monitor.in_step import InStepObserver
+from dualarm_sim.monitor.in_step import BUFFER_ROWS, InStepObserver
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.monitor.preconditions import Sampling
 from dualarm_sim.monitor.statistics import AuditStatistics
 from dualarm_sim.monitor.tracking import TrackingRecord
 from dualarm_sim.monitor.verdict import Verdict, audit_statistics, decide
+from dualarm_sim.native import step_block
 from dualarm_sim.native.backend import CompiledStepper
+from dualarm_sim.native.step_block import BlockResult, BlockStepper
 from dualarm_sim.rotation import rotation_vector
 from dualarm_sim.scenario import Scenario, ScenarioError, scenario_to_toml
 from dualarm_sim.version import __version__
@@ -133,7 +135,9 @@ def divergence(data: mujoco.MjData) -> str | None:
     wrist spins at ~2400 rad/s without ever producing NaN, MUJOCO_NOTES)."""
     warnings = data.warning.number
     if warnings.any():
-        names = [w.name for w in mujoco.mjtWarning.__members__.values() if warnings[w]]
+        # (the enum's last member, mjNWARNING, is the count, not a warning)
+        members = mujoco.mjtWarning.__members__.values()
+        names = [w.name for w in members if int(w) < len(warnings) and warnings[int(w)]]
         return "MuJoCo warning: " + ", ".join(names)
     speed = float(np.max(np.abs(data.qvel)))  # NaN if any velocity is NaN
     if not (np.isfinite(speed) and np.isfinite(data.qpos.sum())):
@@ -152,6 +156,7 @@ def run(
     write_files: bool = True,
     compiled_monitor: bool = True,
     keep_series: bool = False,
+    step_blocks: bool = True,
 ) -> RunResult:
     """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
 
@@ -166,6 +171,9 @@ def run(
     ``result.monitor.series()`` hold the whole run (memory ~1 kB per state); by default it
     keeps a bounded window, ``result.series`` is None, and the verdict is computed from
     statistics accumulated block by block (the same numbers, bit for bit).
+    ``step_blocks``: with the compiled law and monitor, step whole blocks in C
+    (native/step_block.py); False = one Python iteration per step (the reference, equal bit
+    for bit).
     Raises ScenarioError before anything is written if the scenario cannot run or ``out_dir``
     already holds a run, is a file or lies under one.
     """
@@ -216,7 +224,7 @@ def run(
             feed.observe(data, k)
         if recorder is not None and recorder.pose_due(round(k * h * 1e9)):
             # the monitor's scratch data holds the kinematics of state k
-            scratch = monitor.scratch if feed is None else feed.kinematics(data)
+            scratch = monitor.scratch if feed is None else feed.kinematics(data.qpos)
             recorder.append_pose(round(k * h * 1e9), _body_poses(scratch))
 
     # The held samples wait here until the monitor holds their state's row (the compiled
@@ -253,6 +261,44 @@ def run(
 
     status, reason, diverged_at, steps = "completed", None, None, 0
     stepper = setup.stepper
+    # The compiled closed loop and monitor feed need no Python per step: whole blocks of
+    # steps in C (native/step_block.py); the per-step loop below is the reference.
+    blocks = (
+        BlockStepper(
+            model, feed.rows, stepper.held_slice if stepper.mode == "sampled" else None,
+            capacity=BUFFER_ROWS, qvel_runaway=QVEL_RUNAWAY,
+        )
+        if step_blocks and feed is not None and isinstance(stepper, CompiledStepper)
+        and step_block.available()
+        else None
+    )  # fmt: skip
+
+    def block_length(k: int) -> int:
+        """Steps of the block from step k: up to where the monitor feed's buffer fills (it is
+        handed over where the per-step loop hands it over), the next progress call and the
+        setpoint's next change."""
+        assert feed is not None
+        n = min(feed.room, setup.n_steps - k)
+        if progress is not None:  # it is called every 100 steps (a Ctrl-C lands there)
+            n = min(n, 100 - k % 100)
+        references = setup.controller.references
+        if len(references.times) > 1:
+            segment = references.index_at(np.arange(k, k + n) * h)
+            switch = np.flatnonzero(segment != segment[0])
+            n = int(switch[0]) if switch.size else n
+        return n
+
+    def take_block(k: int, result: BlockResult, n: int) -> None:
+        """What the per-step loop's observe() takes after steps k .. k + n - 1: the rows
+        of states k .. k + n - 1 and the body poses of states k + 1 .. k + n."""
+        assert feed is not None
+        feed.observe_block(data, result.rows[:n], k)
+        if recorder is not None:
+            for i in range(n):
+                t_ns = round((k + i + 1) * h * 1e9)
+                if recorder.pose_due(t_ns):
+                    recorder.append_pose(t_ns, _body_poses(feed.kinematics(result.qpos[i])))
+
     t0 = time.perf_counter()
     wall = 0.0
     try:
@@ -262,7 +308,31 @@ def run(
         with control_callback(setup.controller if in_step else None):
             observe(0)
             t0 = time.perf_counter()
-            for k in range(setup.n_steps):
+            k = 0
+            while blocks is not None and k < setup.n_steps:
+                assert isinstance(stepper, CompiledStepper)
+                setup.controller.set_time(k * h)
+                stepper.prepare(data, k)
+                result = blocks.step(model, data, block_length(k))
+                if result.held is not None:  # state j's held sample, taken in step j if due
+                    pending_seen.extend(
+                        zip(range(k, k + result.steps), result.held.copy(), strict=True)
+                    )
+                steps = k + result.steps
+                if result.why:  # the last step diverged: its state is not observed
+                    take_block(k, result, result.steps - 1)
+                    reason = divergence(data) or step_block.WHY[result.why]
+                    status, diverged_at = "diverged", steps * h
+                    break
+                take_block(k, result, result.steps)
+                flush_seen()
+                emit()
+                if progress is not None and steps % 100 == 0:
+                    progress(steps, setup.n_steps)
+                k = steps
+            if steps:
+                setup.controller.set_time((steps - 1) * h)  # as the per-step loop leaves it
+            for k in range(setup.n_steps if blocks is None else 0):
                 setup.controller.set_time(k * h)
                 stepper.step(model, data, k)
                 if held_sample is not None:  # state k's held sample (taken in step k if due)

@@ -460,7 +460,8 @@ def test_torque_limits_are_honoured_and_saturation_counted(tmp_path: Path) -> No
         probes.append(_Probe(setup))
         return probes[-1]
 
-    r = run(s, out_dir=tmp_path, sinks=sinks)
+    # the probe wraps the stepper's per-step call: the runner's per-step loop
+    r = run(s, out_dir=tmp_path, sinks=sinks, step_blocks=False)
     (probe,) = probes
     scene = r.setup.scene
     limit, dofs = np.zeros(scene.model.nv), []

@@ -46,6 +46,11 @@ class InStepObserver:
         return None if layout is None else InStepObserver(monitor, layout)
 
     @property
+    def rows(self) -> slice:
+        """The monitor sensor's slice of sensordata."""
+        return self._rows
+
+    @property
     def n_observed(self) -> int:
         """States captured so far (handed to the monitor or buffered)."""
         return self._k0 + self._n
@@ -56,6 +61,25 @@ class InStepObserver:
         if k >= 1 and self.n_observed == k - 1:
             self._buffer[self._n] = data.sensordata[self._rows]
             self._n += 1
+            if self._n == len(self._buffer):
+                self._flush()
+
+    def observe_block(self, data: mujoco.MjData, rows: np.ndarray, k: int) -> None:
+        """Rows (n, layout.dim) of states k .. k + n - 1, as n calls of `observe` after their steps
+        would take them (``data``: the live data after the block's last step). The buffer is
+        handed over where those calls would hand it over, so a block that ends where the
+        buffer fills gives the monitor exactly what the per-step calls give it."""
+        if k != self.n_observed:
+            raise ValueError(
+                f"rows must follow in order: expected state {self.n_observed}, got {k}"
+            )
+        self._data = data
+        done, n = 0, len(rows)
+        while done < n:
+            take = min(n - done, len(self._buffer) - self._n)
+            self._buffer[self._n : self._n + take] = rows[done : done + take]
+            self._n += take
+            done += take
             if self._n == len(self._buffer):
                 self._flush()
 
@@ -81,10 +105,15 @@ class InStepObserver:
             self.monitor.observe_rows(final_row(self.model, self.scratch, data, self.layout)[None],
                                       steps, self.layout, data)  # fmt: skip
 
-    def kinematics(self, data: mujoco.MjData) -> mujoco.MjData:
-        """The scratch data with the position kinematics of ``data``'s current qpos (for the
+    @property
+    def room(self) -> int:
+        """Rows the buffer takes before it is handed to the monitor."""
+        return len(self._buffer) - self._n
+
+    def kinematics(self, qpos: np.ndarray) -> mujoco.MjData:
+        """The scratch data with the position kinematics of ``qpos`` (nq,) (for the
         recorder's body poses at the state just stepped to)."""
-        self.scratch.qpos[:] = data.qpos
+        self.scratch.qpos[:] = qpos
         mujoco.mj_kinematics(self.model, self.scratch)
         return self.scratch
 

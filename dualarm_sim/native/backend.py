@@ -340,10 +340,23 @@ class CompiledStepper:
         """The setpoint the plugin acts on in ``data``, (30,) (mjcf.flat_setpoint layout)."""
         return data.plugin_state[self._state].copy()
 
-    def step(self, model: mujoco.MjModel, data: mujoco.MjData, k: int) -> None:
-        """Advance physics step k (0-based)."""
+    def prepare(self, data: mujoco.MjData, k: int) -> None:
+        """What step k does before mj_step: write the controller's active setpoint if it
+        changed (or k = 0). A block of steps sharing one setpoint (native/step_block.py)
+        calls this once, before its first step."""
         if k == 0 or self.controller.setpoint is not self._written:
             self.write_setpoint(data, self.controller.setpoint)
+
+    @property
+    def held_slice(self) -> slice:
+        """Sampled mode: the plugin_state slice of the held sample (`seen`)."""
+        if self.mode != "sampled":
+            raise ValueError("only a sampled compiled stepper holds a sampled wrench")
+        return self._seen
+
+    def step(self, model: mujoco.MjModel, data: mujoco.MjData, k: int) -> None:
+        """Advance physics step k (0-based)."""
+        self.prepare(data, k)
         mujoco.mj_step(model, data)
 
 
