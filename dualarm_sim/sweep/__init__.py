@@ -10,8 +10,11 @@
 Modules: `grid` (``--grid`` syntax, factorial and seeded random points), `execute` (the
 plan, per-point runs on local processes or a Dask cluster, the incremental, resumable
 table), `maps` (stability-map PNGs), `command` (``dualarm sweep``). Importing this package is
-cheap: MuJoCo, Dask and matplotlib are imported only when a sweep runs or a map is drawn.
+cheap: MuJoCo, Dask and matplotlib are imported only when a sweep runs or a map is drawn
+(`make_map` and `make_maps` load `maps` on first use).
 """
+
+from typing import Any
 
 from dualarm_sim.sweep.command import add_sweep_parser, cmd_sweep
 from dualarm_sim.sweep.execute import (
@@ -33,7 +36,6 @@ from dualarm_sim.sweep.grid import (
     parse_grids,
     sample_points,
 )
-from dualarm_sim.sweep.maps import make_map, make_maps
 
 __all__ = [
     "RESULT_COLUMNS",
@@ -56,3 +58,12 @@ __all__ = [
     "run_sweep",
     "sample_points",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """`make_map` / `make_maps` from `maps` (matplotlib), imported on first use."""
+    if name in ("make_map", "make_maps"):
+        from dualarm_sim.sweep import maps
+
+        return getattr(maps, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
