@@ -506,6 +506,8 @@ def _quote(text: str) -> str:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    if args.golden:  # a directory (it may not exist yet: --update creates it)
+        paths.refuse_file_in_path(Path(args.golden), "--golden")
     return run_check(
         args.scenarios,
         Path(args.golden) if args.golden else None,

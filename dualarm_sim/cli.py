@@ -253,7 +253,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not args.spawn and args.save is None:
         args.save = str(mcap.with_name(mcap.stem + "_replay.rrd"))
     if args.save:
-        paths.refuse_file_in_path(Path(args.save).parent, "--save")
+        paths.refuse_bad_output_file(Path(args.save), "--save")
     result = replay_to_rerun(mcap, save=Path(args.save) if args.save else None, spawn=args.spawn)
     print(result.summary())
     if args.save:
@@ -268,7 +268,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     mcap = _mcap_path(args.run)
     out = Path(args.out) if args.out else mcap.with_name("report.png")
-    paths.refuse_file_in_path(out.parent, "--out")
+    paths.refuse_bad_output_file(out, "--out")
     print(f"wrote {make_report(mcap, out)}")
     return EXIT_OK
 

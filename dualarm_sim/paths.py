@@ -32,6 +32,18 @@ def refuse_file_in_path(directory: Path, option: str = "--out") -> None:
             raise DualArmError(option, f"{option} {directory}: {where}; give a directory")
 
 
+def refuse_bad_output_file(path: Path, option: str) -> None:
+    """Refuse (DualArmError naming ``option``) an output file that is a directory or lies
+    under a file: checked before the work whose result it would hold, so nothing is lost."""
+    if path.is_dir():
+        raise DualArmError(option, f"{option} {path}: is a directory; give a file name")
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise DualArmError(
+                option, f"{option} {path}: lies under a file ({parent}); give a file name"
+            )
+
+
 def logs_dir() -> Path:
     """Root of run and sweep outputs: ``$DUALARM_LOGS_DIR`` if set, else ``./logs`` (the
     current directory at the time of the call)."""

@@ -104,6 +104,27 @@ def test_an_out_that_is_a_file_or_under_one_is_refused(capsys, cwd: Path) -> Non
     assert (cwd / "afile").read_text() == "mine\n"
 
 
+def test_output_files_are_checked_before_the_work(capsys, cwd: Path) -> None:
+    """An output file that is a directory or lies under a file is refused up front (the
+    linearisation or the margin search would otherwise be done and its result lost), and
+    --golden must be a directory."""
+    (cwd / "afile").write_text("mine\n")
+    (cwd / "adir").mkdir()
+    line = refused(capsys, cwd, "linearize", "pp_hold", "--json", "afile/x.json")
+    assert line.endswith("--json afile/x.json: lies under a file (afile); give a file name")
+    line = refused(capsys, cwd, "linearize", "pp_hold", "--json", "adir")
+    assert line.endswith("--json adir: is a directory; give a file name")
+    margin = ("margin", "pp_hold", "--param", "controller.kp", "--no-simulate")
+    line = refused(capsys, cwd, *margin, "--json", "afile/m.json")
+    assert line.endswith("--json afile/m.json: lies under a file (afile); give a file name")
+    line = refused(capsys, cwd, *margin, "--plot", "adir")
+    assert line.endswith("--plot adir: is a directory; give a file name")
+    for update in ((), ("--update",)):
+        line = refused(capsys, cwd, "check", "pp_hold", "--golden", "afile", *update)
+        assert line.endswith("--golden afile: is a file; give a directory")
+    assert (cwd / "afile").read_text() == "mine\n"
+
+
 def test_an_empty_or_foreign_mcap_is_refused_by_replay_and_report(capsys, cwd: Path) -> None:
     (cwd / "run.mcap").write_bytes(b"")
     line = refused(capsys, cwd, "replay", ".")

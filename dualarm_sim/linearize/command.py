@@ -102,8 +102,11 @@ def cmd_linearize(args: argparse.Namespace) -> int:
     """``dualarm linearize``: print the report; --json writes every number."""
     from rich.console import Console
 
+    from dualarm_sim.paths import refuse_bad_output_file
     from dualarm_sim.scenario import DEFAULT_SCENARIO
 
+    if args.json:  # refused before the work, not after it
+        refuse_bad_output_file(Path(args.json), "--json")
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO, args.set)
     lin = linearize(scenario, cross_check=False if args.no_cross_check else None)
     out = Console(highlight=False, soft_wrap=True)

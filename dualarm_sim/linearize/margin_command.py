@@ -90,11 +90,12 @@ def cmd_margin(args: argparse.Namespace) -> int:
     """``dualarm margin``: search, print, optionally write JSON; exit 0 / 3."""
     from rich.console import Console
 
-    from dualarm_sim.paths import refuse_file_in_path
+    from dualarm_sim.paths import refuse_bad_output_file
     from dualarm_sim.scenario import DEFAULT_SCENARIO
 
-    if args.plot:  # refused before the search, not after it
-        refuse_file_in_path(Path(args.plot).parent, "--plot")
+    for option, value in (("--plot", args.plot), ("--json", args.json)):
+        if value:  # refused before the search, not after it
+            refuse_bad_output_file(Path(value), option)
     result = margin(
         args.scenario or DEFAULT_SCENARIO,
         args.param,
