@@ -230,12 +230,18 @@ def run(
     # The held samples wait here until the monitor holds their state's row (the compiled
     # monitor's rows arrive a buffer at a time, monitor/in_step.py); every row is written
     # before `ready` can hand it out.
+    # Runs of consecutive states: (first state, (m, 6) held samples).
     pending_seen: deque[tuple[int, np.ndarray]] = deque()
 
     def flush_seen() -> None:
         while pending_seen and pending_seen[0][0] < monitor.n_observed:
-            j, value = pending_seen.popleft()
-            monitor.seen[j - monitor.base] = value
+            j, values = pending_seen[0]
+            upto = min(j + len(values), monitor.n_observed)
+            monitor.seen[j - monitor.base : upto - monitor.base] = values[: upto - j]
+            if upto < j + len(values):
+                pending_seen[0] = (upto, values[upto - j :])
+                break
+            pending_seen.popleft()
 
     def emit() -> None:
         rows = monitor.ready()
@@ -315,9 +321,7 @@ def run(
                 stepper.prepare(data, k)
                 result = blocks.step(model, data, block_length(k))
                 if result.held is not None:  # state j's held sample, taken in step j if due
-                    pending_seen.extend(
-                        zip(range(k, k + result.steps), result.held.copy(), strict=True)
-                    )
+                    pending_seen.append((k, result.held.copy()))
                 steps = k + result.steps
                 if result.why:  # the last step diverged: its state is not observed
                     take_block(k, result, result.steps - 1)
@@ -336,7 +340,7 @@ def run(
                 setup.controller.set_time(k * h)
                 stepper.step(model, data, k)
                 if held_sample is not None:  # state k's held sample (taken in step k if due)
-                    pending_seen.append((k, held_sample()))
+                    pending_seen.append((k, held_sample()[None]))
                 steps = k + 1
                 reason = divergence(data)
                 if reason is not None:
