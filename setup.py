@@ -23,6 +23,7 @@ SOURCES = [
     "dualarm_sim/native/src/law_core.c",
     "dualarm_sim/native/src/law_path.c",
     "dualarm_sim/native/src/law_plugin.c",
+    "dualarm_sim/native/src/lyapunov.c",
     "dualarm_sim/native/src/monitor_plugin.c",
 ]
 
@@ -74,8 +75,10 @@ setup(
             LIBRARY,
             sources=SOURCES,
             depends=[
+                "dualarm_sim/native/src/law_config.h",
                 "dualarm_sim/native/src/law_core.h",
                 "dualarm_sim/native/src/law_path.h",
+                "dualarm_sim/native/src/lyapunov.h",
                 "dualarm_sim/native/src/noise.h",
             ],
             extra_compile_args=["-O2", "-std=c11", "-Wall", "-Wno-unused-parameter"],

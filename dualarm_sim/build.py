@@ -262,7 +262,12 @@ def setup_run(scenario: Scenario) -> RunSetup:
         choice = choose_backend(c.backend, cls, c.mode)
         if choice.backend == "compiled":
             scene = compiled_scene(
-                scene, cls(scene, gains(scenario), refs), refs.at(0.0), sampled=digital, sensor=sp
+                scene,
+                cls(scene, gains(scenario), refs),
+                refs.at(0.0),
+                sampled=digital,
+                sensor=sp,
+                p_G_home=home.p_G,
             )
     except (BackendError, ValueError) as err:
         raise ScenarioError("controller.backend", str(err)) from None

@@ -179,7 +179,12 @@ def _compiled(setup: RunSetup) -> RunSetup:
     per physics step with no delay, its follower wrench external."""
     ctl = setup.controller
     scene = compiled_scene(
-        setup.scene, ctl, ctl.references.at(0.0), sampled=(1, 0), external_follower=True
+        setup.scene,
+        ctl,
+        ctl.references.at(0.0),
+        sampled=(1, 0),
+        external_follower=True,
+        p_G_home=setup.home.p_G,
     )
     controller = type(ctl)(scene, ctl.gains, ctl.references)
     return dataclasses.replace(

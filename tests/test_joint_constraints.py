@@ -92,7 +92,9 @@ def test_no_constraint_no_cost(tmp_path: Path, name: str) -> None:
 def test_compiled_monitor_books_a_joint_limit_like_the_python_monitor(tmp_path: Path) -> None:
     """The monitor sensor's rows carry no constraint force: states with a joint at its limit
     are evaluated from the rows like `observe` evaluates them (EnergyMonitor._rows_constraints).
-    Tolerance: none, equality of every monitor field (the same numbers through the same code)."""
+    Tolerance: none for P_constraint (the same numbers through the same numpy code on both);
+    1e-10 [J, W] for the fields the C audit computes (another summation order: last bits,
+    amplified by the dV/dt stencils, as in tests/test_compiled_monitor.py)."""
     text = (MODELS_DIR / "ur5e.xml").read_text()
     old = '<joint name="wrist_3" class="size1"/>'
     arm = tmp_path / "limited.xml"
@@ -106,6 +108,8 @@ def test_compiled_monitor_books_a_joint_limit_like_the_python_monitor(tmp_path: 
     assert a.setup.backend == "compiled"
     fa, fb = a.monitor.series().fields, b.monitor.series().fields
     assert np.any(fa["P_constraint"] != 0.0)
+    np.testing.assert_array_equal(fa["P_constraint"], fb["P_constraint"])
     for name in fb:
-        np.testing.assert_array_equal(fa[name], fb[name], err_msg=name)
+        np.testing.assert_allclose(fa[name], fb[name], rtol=0, atol=1e-10, err_msg=name)
+    np.testing.assert_array_equal(a.monitor.audited, b.monitor.audited)
     np.testing.assert_array_equal(a.monitor.n_constraints, b.monitor.n_constraints)

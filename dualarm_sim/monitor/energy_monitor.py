@@ -74,7 +74,8 @@ from dualarm_sim.monitor.lyapunov import (
     spring_energy,
 )
 from dualarm_sim.native.backend import actuation_scratch
-from dualarm_sim.native.monitor_mjcf import SensorLayout
+from dualarm_sim.native.mjcf import flat_setpoint
+from dualarm_sim.native.monitor_mjcf import AUDIT_SCALARS, SensorLayout
 from dualarm_sim.scene import Scene
 
 MONITOR_FIELDS: tuple[tuple[str, int], ...] = (
@@ -211,6 +212,14 @@ class EnergyMonitor:
         self._energy = np.zeros((B, 2))
         self._xipos = np.zeros((B, m.nbody, 3))
         self._qfrc_con = np.zeros((B, nv))
+        # the monitor sensor's audit columns per block row (observe_rows; monitor_plugin.c),
+        # laid out by `_audit_layout` at the first rows; _has_audit: the row came with them
+        self._audit = np.zeros((B, 0))
+        self._audit_fields: dict[str, slice] | None = None
+        self._has_audit = np.zeros(B, dtype=bool)
+        self._flat_setpoints = np.stack([flat_setpoint(sp) for sp in references.setpoints])
+        self.n_from_audit = 0  # states whose per-state quantities are the C audit's
+        self.n_recomputed = 0  # of those, states the numpy reference redid (`_process`)
         self._block_start = 0  # first state index in the block buffers
         self._observed = 0  # states observed so far
         self._processed = 0  # states whose per-state quantities are computed
@@ -275,6 +284,7 @@ class EnergyMonitor:
             elif k > 1:
                 self.hold[r] = self.hold[r - 1] + int(np.any(ctrl != self._previous_ctrl))
             self._previous_ctrl = ctrl.copy()
+        self._has_audit[b] = False  # the block is computed by the numpy reference
         self._observed = k + 1
         if b + 1 == self._block:
             self._process()
@@ -331,6 +341,10 @@ class EnergyMonitor:
             self._gravcomp[b : b + c] = r[:, f["gravcomp"]]
             self._energy[b : b + c] = r[:, f["energy"]]
             self._xipos[b : b + c] = r[:, f["xipos"]].reshape(c, -1, 3)
+            if self._audit_fields is None:
+                self._audit_layout(layout)
+            self._audit[b : b + c] = r[:, layout.audit]  # the audit's columns, computed in C
+            self._has_audit[b : b + c] = True
             if self.sampled:
                 ctrl = self._ctrl[b : b + c]
                 ctrl[:, self._dof_adr] = r[:, f["actuator_force"]][:, self._act]
@@ -354,6 +368,17 @@ class EnergyMonitor:
             self._observed = k + done
             if b + c == self._block:
                 self._process()
+
+    def _audit_layout(self, layout: SensorLayout) -> None:
+        """Block buffer and offsets of the audit's columns of ``layout`` (relative to its
+        first, ``sp``)."""
+        a = layout.audit
+        self._audit = np.zeros((self._block, a.stop - a.start))
+        self._audit_fields = {
+            name: slice(sl.start - a.start, sl.stop - a.start)
+            for name, sl in layout.fields.items()
+            if sl.start >= a.start
+        }
 
     def _rows_constraints(
         self, r: np.ndarray, f: dict[str, slice], k0: int, b0: int, data: mujoco.MjData | None
@@ -433,62 +458,25 @@ class EnergyMonitor:
         nb = hi - lo
         glo = lo  # state index of the block's first state
         lo, hi = lo - self.base, hi - self.base  # rows of the per-state arrays
-        J, Mqd = self._J[:nb], self._Mqd[:nb]
+        if self._audit_fields is not None and self._has_audit[:nb].all():
+            self._from_audit(lo, nb)
+            # rows whose C audit is not the reference's: booked against another setpoint
+            # than the monitor's (the final state after a jump at the last instant), or, in
+            # sampled mode, state 0, whose commanded torque is step 0's (known one row later)
+            redo = self._audit_mismatch(lo, nb)
+            if self.sampled and glo == 0:
+                redo = np.union1d(redo, [0])
+            if redo.size:
+                self._reference(lo + redo, redo)
+            self.n_from_audit += nb
+            self.n_recomputed += redo.size
+        else:
+            self._reference(slice(lo, hi), slice(0, nb))
         qvel = self.qvel[lo:hi]
-        xdot = np.einsum("baij,bj->bai", J, qvel)
-        geo = Geometry(p=self.p[lo:hi], R=self.R[lo:hi], p_G=self.p_G[lo:hi], R_G=self.R_G[lo:hi])
-        F_s = spring_wrench(geo.p_G, geo.R_G, geo.p[:, 1], geo.R[:, 1], self.form.ks, self.form.kr)
-        state = ArmsState(
-            p=geo.p, R=geo.R, xdot=xdot, J=J, p_G=geo.p_G, R_G=geo.R_G, F_s=F_s, qvel=qvel
-        )
-        segs = self.segment[lo:hi]
-        t = self.t[lo:hi]
-        sp = self.references.gather_at(segs, t)  # targets at each state's own time
-        W = self._law(state, sp)
-        g = self.controller.gains
-        tau_law = np.einsum("baij,bai->bj", J, W) + g.joint_power_injection * qvel
-        kin = 0.5 * qvel * Mqd  # per-dof; M is block diagonal, so per-arm sums are exact
-        kin_w = kin @ self._w_dof
-        U = potential(self.form, geo, sp)
         f = {name: v[lo:hi] for name, v in self.fields.items()}
-        self._kin_w[lo:hi] = kin_w
-        f["V_kinetic"][:] = kin_w
-        f["V_potential"][:] = U
-        f["V"][:] = kin_w + U
-        f["kinetic_joint_space"][:] = kin.sum(axis=1)
-        f["V_spring"][:] = spring_energy(geo, self.form.ks, self.form.kr)
-        if self.references.path is not None:
-            f["P_ref"][:] = reference_power(self.form, geo, sp, *self.references.rates(sp, t))
-        # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
-        U_gravity = -np.einsum("b,kbj,j->k", self._mass, self._xipos[:nb], self._gravity)
-        f["energy_mujoco_kinetic"][:] = self._energy[:nb, 1]
-        f["energy_mujoco_spring"][:] = self._energy[:nb, 0] - U_gravity
-        wq = self._w_dof * qvel
-        f["dVdt_predicted"][:] = predicted_dissipation(self.form, xdot)
-        f["P_joint_damping"][:] = -np.sum(wq * self._damping * qvel, axis=1)
-        f["P_injected"][:] = g.joint_power_injection * np.sum(wq * qvel, axis=1)
-        f["P_constraint"][:] = np.sum(wq * self._qfrc_con[:nb], axis=1)
-        if self.form.strategy == "pf" and (g.follower_kv or g.follower_kv_rot):
-            v2 = xdot[:, 1]
-            f["P_follower_damping"][:] = -self.form.kinetic_weights[1] * (
-                g.follower_kv * np.sum(v2[:, :3] ** 2, axis=1)
-                + g.follower_kv_rot * np.sum(v2[:, 3:] ** 2, axis=1)
-            )
-        tau_cmd = tau_law
-        if self.sampled:
-            tau_cmd = self._ctrl[:nb]
-            f["P_sampling"][:] = np.sum(wq * (tau_cmd - tau_law), axis=1)
-        total = tau_cmd + self._gravcomp[:nb]
-        clamped = np.clip(total, -self._limit, self._limit)
-        f["P_saturation"][:] = np.sum(wq * (clamped - total), axis=1)
+        f["P_constraint"][:] = np.sum(self._w_dof * qvel * self._qfrc_con[:nb], axis=1)
         f["P_known"][:] = sum(f[name] for name in _POWER_TERMS)
-        self.saturated_joint[lo:hi] = clamped != total
-        self.saturated[lo:hi] = np.any(clamped != total, axis=1)
-        self.tau[lo:hi] = clamped
-        self.W[lo:hi] = W
-        self.F_s[lo:hi] = F_s
-        self.speed[lo:hi, :, 0] = np.linalg.norm(xdot[:, :, :3], axis=2)
-        self.speed[lo:hi, :, 1] = np.linalg.norm(xdot[:, :, 3:], axis=2)
+        self.saturated[lo:hi] = np.any(self.saturated_joint[lo:hi], axis=1)
         first = max(lo, 1 - self.base)  # state 0 has no step before it
         self.n_saturated += int(np.count_nonzero(self.saturated[first:hi]))
         for k in range(first, hi):
@@ -499,6 +487,94 @@ class EnergyMonitor:
                 self.setpoint_jumps.append(((k + self.base) * self.h, jump * self.h))
         self._processed = glo + nb
         self._block_start = glo + nb
+
+    def _reference(self, rows: slice | np.ndarray, b: slice | np.ndarray) -> None:
+        """The per-state quantities of ``rows`` (per-state arrays) from the MuJoCo quantities
+        in block rows ``b``, in numpy: the reference (the Python feed's whole blocks; rows the
+        C audit cannot give, `_process`). P_constraint, P_known and ``saturated`` follow in
+        `_process`."""
+        J, Mqd = self._J[b], self._Mqd[b]
+        qvel = self.qvel[rows]
+        xdot = np.einsum("baij,bj->bai", J, qvel)
+        geo = Geometry(p=self.p[rows], R=self.R[rows], p_G=self.p_G[rows], R_G=self.R_G[rows])
+        F_s = spring_wrench(geo.p_G, geo.R_G, geo.p[:, 1], geo.R[:, 1], self.form.ks, self.form.kr)
+        state = ArmsState(
+            p=geo.p, R=geo.R, xdot=xdot, J=J, p_G=geo.p_G, R_G=geo.R_G, F_s=F_s, qvel=qvel
+        )
+        segs = self.segment[rows]
+        t = self.t[rows]
+        sp = self.references.gather_at(segs, t)  # targets at each state's own time
+        W = self._law(state, sp)
+        g = self.controller.gains
+        tau_law = np.einsum("baij,bai->bj", J, W) + g.joint_power_injection * qvel
+        kin = 0.5 * qvel * Mqd  # per-dof; M is block diagonal, so per-arm sums are exact
+        kin_w = kin @ self._w_dof
+        U = potential(self.form, geo, sp)
+        f = self.fields
+        self._kin_w[rows] = kin_w
+        f["V_kinetic"][rows] = kin_w
+        f["V_potential"][rows] = U
+        f["V"][rows] = kin_w + U
+        f["kinetic_joint_space"][rows] = kin.sum(axis=1)
+        f["V_spring"][rows] = spring_energy(geo, self.form.ks, self.form.kr)
+        if self.references.path is not None:
+            f["P_ref"][rows] = reference_power(self.form, geo, sp, *self.references.rates(sp, t))
+        # MuJoCo's energies: kinetic, and potential minus gravity = the tendon springs.
+        U_gravity = -np.einsum("b,kbj,j->k", self._mass, self._xipos[b], self._gravity)
+        f["energy_mujoco_kinetic"][rows] = self._energy[b, 1]
+        f["energy_mujoco_spring"][rows] = self._energy[b, 0] - U_gravity
+        wq = self._w_dof * qvel
+        f["dVdt_predicted"][rows] = predicted_dissipation(self.form, xdot)
+        f["P_joint_damping"][rows] = -np.sum(wq * self._damping * qvel, axis=1)
+        f["P_injected"][rows] = g.joint_power_injection * np.sum(wq * qvel, axis=1)
+        if self.form.strategy == "pf" and (g.follower_kv or g.follower_kv_rot):
+            v2 = xdot[:, 1]
+            f["P_follower_damping"][rows] = -self.form.kinetic_weights[1] * (
+                g.follower_kv * np.sum(v2[:, :3] ** 2, axis=1)
+                + g.follower_kv_rot * np.sum(v2[:, 3:] ** 2, axis=1)
+            )
+        tau_cmd = tau_law
+        if self.sampled:
+            tau_cmd = self._ctrl[b]
+            f["P_sampling"][rows] = np.sum(wq * (tau_cmd - tau_law), axis=1)
+        total = tau_cmd + self._gravcomp[b]
+        clamped = np.clip(total, -self._limit, self._limit)
+        f["P_saturation"][rows] = np.sum(wq * (clamped - total), axis=1)
+        self.saturated_joint[rows] = clamped != total
+        self.tau[rows] = clamped
+        self.W[rows] = W
+        self.F_s[rows] = F_s
+        self.speed[rows, :, 0] = np.linalg.norm(xdot[:, :, :3], axis=2)
+        self.speed[rows, :, 1] = np.linalg.norm(xdot[:, :, 3:], axis=2)
+
+    def _from_audit(self, lo: int, nb: int) -> None:
+        """The per-state quantities of block rows 0..nb (per-state rows lo..) from the
+        monitor sensor's audit columns (monitor_plugin.c computed them inside the step):
+        copies, and V = V_kinetic + V_potential."""
+        A, o, hi = self._audit[:nb], self._audit_fields, lo + nb
+        assert o is not None
+        f = {name: v[lo:hi] for name, v in self.fields.items()}
+        for name in AUDIT_SCALARS:
+            f[name][:] = A[:, o[name].start]
+        f["V"][:] = f["V_kinetic"] + f["V_potential"]
+        f["energy_mujoco_kinetic"][:] = self._energy[:nb, 1]
+        self._kin_w[lo:hi] = f["V_kinetic"]
+        self.W[lo:hi] = A[:, o["W"]].reshape(nb, 2, 6)
+        self.F_s[lo:hi] = A[:, o["F_s"]]
+        self.tau[lo:hi] = A[:, o["tau"]]
+        self.saturated_joint[lo:hi] = A[:, o["saturated_joint"]] != 0.0
+        self.speed[lo:hi] = A[:, o["speed"]].reshape(nb, 2, 2)
+
+    def _audit_mismatch(self, lo: int, nb: int) -> np.ndarray:
+        """Block rows (indices) whose C audit used another setpoint than the monitor's: the
+        law's segment setpoint and path flag in the row against the state's own segment."""
+        o = self._audit_fields
+        assert o is not None
+        A = self._audit[:nb]
+        expected = self._flat_setpoints[self.segment[lo : lo + nb]]
+        follow = 0.0 if self.references.path is None else 1.0
+        bad = np.any(A[:, o["sp"]] != expected, axis=1) | (A[:, o["follow"].start] != follow)
+        return np.flatnonzero(bad)
 
     def _law(self, state: ArmsState, sp: Setpoint) -> np.ndarray:
         if self.controller.vectorised:

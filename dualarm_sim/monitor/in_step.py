@@ -95,10 +95,13 @@ def final_row(
     """The monitor row of ``data``'s current state (one not yet started as a step), (dim,).
 
     The actuator force is ``data``'s: the torque of the step that led here, as the sensor
-    reads it at the start of the next step.
+    reads it at the start of the next step; so are the time and the plugin state (the law's
+    setpoint, which the sensor books the law against).
     """
+    scratch.time = data.time
     scratch.qpos[:] = data.qpos
     scratch.qvel[:] = data.qvel
+    scratch.plugin_state[:] = data.plugin_state
     scratch.actuator_force[:] = data.actuator_force
     mujoco.mj_fwdPosition(model, scratch)
     mujoco.mj_fwdVelocity(model, scratch)

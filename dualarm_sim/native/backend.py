@@ -101,12 +101,15 @@ def compiled_scene(
     sensor: SensorParams | None = None,
     external_follower: bool = False,
     monitor_sensor: bool = True,
+    p_G_home: np.ndarray | None = None,
 ) -> Scene:
     """The scene with the arms' actuators driven by the law plugin configured for
     ``controller`` (its gains and class, its references' load path if any), starting from
     ``setpoint``; ``sampled`` = (period_steps, delay_steps) and ``sensor`` make it a digital
     controller (mjcf.law_config). ``monitor_sensor``: also the monitor's sensor plugin
     (monitor/in_step.py); False only to measure the law alone (benchmarks/bench_native.py).
+    ``p_G_home`` [m] (3,): the load's home grasp position the monitor's V uses (PF; required
+    with the monitor sensor, which books the law's own configuration, monitor_mjcf.py).
 
     Raises ValueError (one line, MuJoCo's compiler message) for a configuration the plugin
     refuses.
@@ -133,7 +136,9 @@ def compiled_scene(
     # the monitor's per-step quantities come from a sensor plugin beside the law (in_step.py)
     xml = with_law_plugin(scene.xml, config, names)
     if monitor_sensor:
-        xml = with_monitor_sensor(xml, sites)
+        if p_G_home is None:
+            raise ValueError("compiled_scene: the monitor sensor needs p_G_home")
+        xml = with_monitor_sensor(xml, p_G_home)
     model = compile_model(xml)
     for arm in scene.arms:  # same elements in the same order: every handle still holds
         for i in arm.actuator_ids:

@@ -10,8 +10,9 @@ void dl_path_prepare(dl_path* path) {
   mju_mulMatMat(path->K2, K, K, 3, 3, 3);
 }
 
-void dl_path_state(mjtNum p_L[3], mjtNum R_L[9], const dl_path* path, mjtNum t) {
-  // j = the last waypoint at or before t (bisect_right - 1), clamped to a segment
+// The segment j of time t (the last waypoint at or before t, bisect_right - 1, clamped to a
+// segment), its duration T [s] and the clamped phase tau in [0, 1].
+static int locate(const dl_path* path, mjtNum t, mjtNum* T, mjtNum* tau) {
   int lo = 0, hi = path->n;  // first index with times[i] > t, by bisection
   while (lo < hi) {
     int mid = (lo + hi) / 2;
@@ -20,9 +21,15 @@ void dl_path_state(mjtNum p_L[3], mjtNum R_L[9], const dl_path* path, mjtNum t) 
   int j = lo - 1;
   if (j < 0) j = 0;
   if (j > path->n - 2) j = path->n - 2;
-  mjtNum T = path->times[j + 1] - path->times[j];
-  mjtNum tau = (t - path->times[j]) / T;
-  tau = tau < 0 ? 0 : (tau > 1 ? 1 : tau);
+  *T = path->times[j + 1] - path->times[j];
+  mjtNum x = (t - path->times[j]) / *T;
+  *tau = x < 0 ? 0 : (x > 1 ? 1 : x);
+  return j;
+}
+
+void dl_path_state(mjtNum p_L[3], mjtNum R_L[9], const dl_path* path, mjtNum t) {
+  mjtNum T, tau;
+  int j = locate(path, t, &T, &tau);
   mjtNum s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
   mjtNum theta = path->angles[j] + (path->angles[j + 1] - path->angles[j]) * s;
   mjtNum sn = sin(theta), c1 = 1.0 - cos(theta);
@@ -32,6 +39,17 @@ void dl_path_state(mjtNum p_L[3], mjtNum R_L[9], const dl_path* path, mjtNum t) 
   for (int i = 0; i < 3; i++) {
     mjtNum d_off = path->offsets[j + 1][i] - path->offsets[j][i];
     p_L[i] = path->centre[i] + path->offsets[j][i] + d_off * s;
+  }
+}
+
+void dl_path_rates(mjtNum v_L[3], mjtNum w_L[3], const dl_path* path, mjtNum t) {
+  mjtNum T, tau;
+  int j = locate(path, t, &T, &tau);
+  mjtNum sdot = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / T;  // ds/dt [1/s]
+  mjtNum d_ang = path->angles[j + 1] - path->angles[j];
+  for (int i = 0; i < 3; i++) {
+    v_L[i] = (path->offsets[j + 1][i] - path->offsets[j][i]) * sdot;
+    w_L[i] = path->axis[i] * (d_ang * sdot);
   }
 }
 

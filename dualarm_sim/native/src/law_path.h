@@ -33,6 +33,10 @@ void dl_path_prepare(dl_path* path);
 // Load frame at time t [s]: position p_L [m] (3), rotation R_L (3x3 row-major).
 void dl_path_state(mjtNum p_L[3], mjtNum R_L[9], const dl_path* path, mjtNum t);
 
+// Load frame's velocity at time t [s]: linear v_L [m/s] (3), angular w_L [rad/s] (3), the
+// derivatives of dl_path_state (LoadPath.state's v_L, w_L); zero outside the waypoints.
+void dl_path_rates(mjtNum v_L[3], mjtNum w_L[3], const dl_path* path, mjtNum t);
+
 // The segment setpoint sp carried by the path to time t [s], in place.
 void dl_path_move(dl_setpoint* sp, const dl_path* path, mjtNum t);
 

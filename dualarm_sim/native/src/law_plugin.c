@@ -42,11 +42,12 @@
 #include <mujoco/mjplugin.h>
 #include <mujoco/mujoco.h>
 
+#include "law_config.h"
 #include "law_core.h"
 #include "law_path.h"
 #include "noise.h"
 
-#define PLUGIN_NAME "dualarm.law"
+#define PLUGIN_NAME DL_LAW_PLUGIN_NAME
 
 static const char* const kAttributes[] = {
   "strategy", "kp", "kv", "kp_rot", "kv_rot", "kf", "follower_kv", "follower_kv_rot",
@@ -57,23 +58,6 @@ static const char* const kAttributes[] = {
 };
 #define NOISE_STREAM 1  // controllers/sensing.py NOISE_STREAM
 #define NATTRIBUTE ((int)(sizeof(kAttributes) / sizeof(kAttributes[0])))
-
-typedef struct {
-  dl_gains gains;
-  int tool_site[2], grasp_site;
-  mjtNum setpoint[DL_SETPOINT_SIZE];
-  // digital controller (sampled mode)
-  int sampled, period, delay, sensor_delay, noisy;
-  int external;  // follower_wrench = "external": W_2 is read from the state, not the law
-  mjtNum sensor_std[6], sensor_alpha;
-  uint64_t seed;
-  // plugin_state layout (offsets from the instance's address)
-  int nv, nqueue, nstate;
-  int o_k, o_flag, o_held, o_qhead, o_qcount, o_queue, o_primed, o_y, o_fhead, o_fifo, o_n;
-  int o_seen;  // sampled: the wrench the law acted on at the latest sample (6)
-  int o_follow;  // with a path: follow it (1) or take the setpoint as given (0); last
-  dl_path path;  // path.n = 0: no path
-} dl_config;
 
 typedef struct {
   const mjModel* m;  // model the configuration was read from
@@ -368,6 +352,12 @@ static int refresh(dl_cache* cache, const mjModel* m, int instance, char* err, i
   cache->attr_len = len;
   cache->m = m;
   return 0;
+}
+
+const dl_config* dl_law_config(const mjModel* m, mjData* d, int instance) {
+  char err[512];
+  dl_cache* cache = (dl_cache*)d->plugin_data[instance];
+  return cache && !refresh(cache, m, instance, err, sizeof(err)) ? &cache->cfg : NULL;
 }
 
 static int law_nstate(const mjModel* m, int instance) {
