@@ -51,7 +51,12 @@ state is kept (``series()``; the window's rows then sit at their state index).
 Cost: the per-step work (`observe`) is only what needs MuJoCo: kinematics, Jacobians, M qd,
 gravity compensation and energies, copied into block buffers. Everything else (the law at each
 state, V, the powers) is computed for a whole block at once with numpy, which is what keeps the
-monitor near the cost of the physics step (benchmarks/bench_pipeline.py).
+monitor near the cost of the physics step (benchmarks/bench_pipeline.py). The compiled feed
+(`observe_rows`) brings those per-state quantities too, computed in C inside the step (the
+monitor sensor plugin, native/src/monitor_plugin.c): its blocks copy them (`_from_audit`),
+~5x cheaper per block than the numpy reference (benchmarks/bench_monitor_block.py), and redo
+in numpy only the states the C audit cannot book (`_process`). The numpy path (`observe`,
+`_reference`) stays the reference the two are tested against (tests/test_compiled_monitor.py).
 """
 
 from __future__ import annotations
@@ -313,8 +318,9 @@ class EnergyMonitor:
         """Capture states k .. k + len(rows) - 1 from monitor-sensor rows (n, layout.dim).
 
         The compiled path of `observe` (monitor/in_step.py): the rows hold what `observe` reads
-        from its scratch MjData, computed in C inside the step (native/src/monitor_plugin.c),
-        so the per-block arithmetic below is the same code on the same numbers. ``data``: the
+        from its scratch MjData and the audit's per-state quantities (W, V's parts, the booked
+        powers...), computed in C inside the step (native/src/monitor_plugin.c), which the
+        block step copies instead of recomputing (`_process`). ``data``: the
         live data (its plugin state gives the actuation at a state with an active constraint;
         None: the scratch data's own, i.e. the law's setpoint written there, continuous mode).
         """
@@ -479,12 +485,13 @@ class EnergyMonitor:
         self.saturated[lo:hi] = np.any(self.saturated_joint[lo:hi], axis=1)
         first = max(lo, 1 - self.base)  # state 0 has no step before it
         self.n_saturated += int(np.count_nonzero(self.saturated[first:hi]))
-        for k in range(first, hi):
-            if self.segment[k] != self.segment[k - 1]:
-                U_before = self._U_against(k, self.segment[k - 1])
-                jump = (self.fields["V_potential"][k] - U_before) / self.h
-                self.fields["P_setpoint"][k] = jump
-                self.setpoint_jumps.append(((k + self.base) * self.h, jump * self.h))
+        seg = self.segment
+        jumps = first + np.flatnonzero(seg[first:hi] != seg[first - 1 : hi - 1])
+        for k in jumps.tolist():  # a setpoint jump at state k (vectorised search: no loop)
+            U_before = self._U_against(k, self.segment[k - 1])
+            jump = (self.fields["V_potential"][k] - U_before) / self.h
+            self.fields["P_setpoint"][k] = jump
+            self.setpoint_jumps.append(((k + self.base) * self.h, jump * self.h))
         self._processed = glo + nb
         self._block_start = glo + nb
 

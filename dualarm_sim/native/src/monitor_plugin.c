@@ -44,6 +44,22 @@
 static const char* const kAttributes[] = {"p_G_home"};
 #define NATTRIBUTE ((int)(sizeof(kAttributes) / sizeof(kAttributes[0])))
 
+// What the monitor reads from the model and its configuration, cached per mjData
+// (plugin_data) so a step parses no strings: re-read when the model (pointer and sizes), the
+// monitor's configuration bytes or the law's sites differ from the cached ones.
+typedef struct {
+  const mjModel* m;
+  int nv, nu, nbody, nsensor;
+  char* attr;       // copy of this instance's configuration bytes (p_G_home)
+  int attr_len;
+  int law_site[2];  // the law's tool sites the arms below were found from
+  int law, sensor;  // the law instance, this plugin's sensor
+  mjtNum home[3];   // p_G_home [m]
+  int* arm;         // per dof: 0 leader chain, 1 follower chain, -1 neither (nv)
+  mjtNum* limit;    // per dof: the law's actuated joints' actuatorfrcrange upper bound, else inf
+  int* act_dof;     // per actuator: the dof a law actuator drives, -1 other actuators (nu)
+} mon_cache;
+
 // The one dualarm.law instance of m, or -1 (none or several: writes why into err).
 static int law_instance(const mjModel* m, char* err, int err_sz) {
   int found = -1, n = 0;
@@ -93,57 +109,125 @@ static int monitor_nsensordata(const mjModel* m, int instance, int sensor_id) {
 
 static int monitor_nstate(const mjModel* m, int instance) { return 0; }
 
-static int monitor_init(const mjModel* m, mjData* d, int instance) {
-  char err[512];
-  mjtNum home[3];
-  int law = law_instance(m, err, sizeof(err));
-  if (law < 0 || read_home(home, m, instance, err, sizeof(err))) {
-    mju_warning(PLUGIN_NAME ": %s", err);
+static void free_cache(mon_cache* c) {
+  if (!c) return;
+  free(c->attr);
+  free(c->arm);
+  free(c->limit);
+  free(c->act_dof);
+  free(c);
+}
+
+// (Re)fill the cache for model m if it was read from another one; 0 on success.
+static int refresh(mon_cache* c, const mjModel* m, int instance, const dl_config* cfg,
+                   char* err, int err_sz) {
+  const char* attr = m->plugin_attr + m->plugin_attradr[instance];
+  int len = (int)strlen(attr) + 1;  // one attribute: one null-terminated string
+  if (c->m == m && c->nv == m->nv && c->nu == m->nu && c->nbody == m->nbody &&
+      c->nsensor == m->nsensor && c->attr_len == len && !memcmp(c->attr, attr, len) &&
+      (!cfg || (c->law_site[0] == cfg->tool_site[0] && c->law_site[1] == cfg->tool_site[1]))) {
+    return 0;
+  }
+  c->m = NULL;
+  int law = law_instance(m, err, err_sz);
+  if (law < 0 || read_home(c->home, m, instance, err, err_sz)) return -1;
+  c->sensor = -1;
+  for (int i = 0; i < m->nsensor; i++) {
+    if (m->sensor_type[i] == mjSENS_PLUGIN && m->sensor_plugin[i] == instance) {
+      c->sensor = i;
+      break;
+    }
+  }
+  char* copy = (char*)realloc(c->attr, len);
+  int* arm = (int*)realloc(c->arm, sizeof(int) * (m->nv ? m->nv : 1));
+  mjtNum* limit = (mjtNum*)realloc(c->limit, sizeof(mjtNum) * (m->nv ? m->nv : 1));
+  int* act_dof = (int*)realloc(c->act_dof, sizeof(int) * (m->nu ? m->nu : 1));
+  if (copy) c->attr = copy;
+  if (arm) c->arm = arm;
+  if (limit) c->limit = limit;
+  if (act_dof) c->act_dof = act_dof;
+  if (!copy || !arm || !limit || !act_dof) {
+    snprintf(err, err_sz, "out of memory");
     return -1;
   }
+  memcpy(c->attr, attr, len);
+  c->attr_len = len;
+  c->law = law;
+  // Per-dof arm (EnergyMonitor._w_dof: the leader's chain, then the follower's) and torque
+  // limits (the law's actuated dofs: actuatorfrcrange's upper bound, like Arm.torque_limit).
+  for (int j = 0; j < m->nv; j++) {
+    c->arm[j] = -1;
+    c->limit[j] = INFINITY;
+  }
+  c->law_site[0] = c->law_site[1] = -1;
+  if (cfg) {
+    for (int a = 0; a < 2; a++) {
+      c->law_site[a] = cfg->tool_site[a];
+      for (int b = m->site_bodyid[cfg->tool_site[a]]; b > 0; b = m->body_parentid[b]) {
+        for (int j = 0; j < m->body_dofnum[b]; j++) c->arm[m->body_dofadr[b] + j] = a;
+      }
+    }
+  }
+  for (int a = 0; a < m->nu; a++) {
+    c->act_dof[a] = -1;
+    if (m->actuator_plugin[a] == law && m->actuator_trntype[a] == mjTRN_JOINT) {
+      int jnt = m->actuator_trnid[2*a];
+      c->act_dof[a] = m->jnt_dofadr[jnt];
+      c->limit[m->jnt_dofadr[jnt]] = m->jnt_actfrcrange[2*jnt + 1];
+    }
+  }
+  c->m = m;
+  c->nv = m->nv;
+  c->nu = m->nu;
+  c->nbody = m->nbody;
+  c->nsensor = m->nsensor;
   return 0;
+}
+
+static int monitor_init(const mjModel* m, mjData* d, int instance) {
+  char err[512];
+  mon_cache* c = (mon_cache*)calloc(1, sizeof(mon_cache));
+  if (!c) {
+    mju_warning(PLUGIN_NAME ": out of memory");
+    return -1;
+  }
+  // the law's configuration is read when first computed (its own init may come later)
+  if (refresh(c, m, instance, NULL, err, sizeof(err))) {
+    mju_warning(PLUGIN_NAME ": %s", err);
+    free_cache(c);
+    return -1;
+  }
+  c->m = NULL;  // re-read with the law's sites at the first compute
+  d->plugin_data[instance] = (uintptr_t)c;
+  return 0;
+}
+
+static void monitor_destroy(mjData* d, int instance) {
+  free_cache((mon_cache*)d->plugin_data[instance]);
+  d->plugin_data[instance] = 0;
+}
+
+static void monitor_copy(mjData* dest, const mjModel* m, const mjData* src, int instance) {
+  // as law_plugin.c law_copy: keep dest's own cache; allocate only if it has none or src's
+  if (!dest->plugin_data[instance] || dest->plugin_data[instance] == src->plugin_data[instance]) {
+    monitor_init(m, dest, instance);
+  }
 }
 
 static void monitor_reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data,
                           int instance) {}
 
-// Per-dof kinetic weights (the leader's chain 1, the follower's w[1]; other dofs 0, like
-// EnergyMonitor._w_dof) and torque limits (the law's actuated dofs: actuatorfrcrange's upper
-// bound, like Arm.torque_limit; others unlimited).
-static void dof_weights(mjtNum* w_dof, mjtNum* limit, const mjModel* m, const dl_config* cfg,
-                        int law) {
-  mjtNum w[2];
-  dl_kinetic_weights(w, &cfg->gains);
-  mju_zero(w_dof, m->nv);
-  for (int a = 0; a < 2; a++) {
-    for (int b = m->site_bodyid[cfg->tool_site[a]]; b > 0; b = m->body_parentid[b]) {
-      for (int j = 0; j < m->body_dofnum[b]; j++) w_dof[m->body_dofadr[b] + j] = w[a];
-    }
-  }
-  for (int j = 0; j < m->nv; j++) limit[j] = INFINITY;
-  for (int a = 0; a < m->nu; a++) {
-    if (m->actuator_plugin[a] == law && m->actuator_trntype[a] == mjTRN_JOINT) {
-      int jnt = m->actuator_trnid[2*a];
-      limit[m->jnt_dofadr[jnt]] = m->jnt_actfrcrange[2*jnt + 1];
-    }
-  }
-}
-
 static void monitor_compute(const mjModel* m, mjData* d, int instance, int capability_bit) {
   char err[512];
-  mjtNum home[3];
-  int law = law_instance(m, err, sizeof(err));
-  if (law < 0 || read_home(home, m, instance, err, sizeof(err))) return;  // init refused
-  const dl_config* cfg = dl_law_config(m, d, law);
-  if (!cfg) return;  // the law refused its configuration: nothing is written
-  int sensor = -1;
-  for (int i = 0; i < m->nsensor; i++) {
-    if (m->sensor_type[i] == mjSENS_PLUGIN && m->sensor_plugin[i] == instance) {
-      sensor = i;
-      break;
-    }
+  mon_cache* c = (mon_cache*)d->plugin_data[instance];
+  if (!c) return;  // init refused this configuration
+  int law = c->m == m ? c->law : law_instance(m, err, sizeof(err));
+  const dl_config* cfg = law < 0 ? NULL : dl_law_config(m, d, law);
+  if (!cfg || refresh(c, m, instance, cfg, err, sizeof(err)) || c->sensor < 0) {
+    return;  // the law (or this plugin) refused its configuration: nothing is written
   }
-  if (sensor < 0) return;
+  int sensor = c->sensor;
+  const mjtNum* home = c->home;
   const dl_gains* g = &cfg->gains;
   int nq = m->nq, nv = m->nv;
   mjtNum* out = d->sensordata + m->sensor_adr[sensor];
@@ -186,16 +270,14 @@ static void monitor_compute(const mjModel* m, mjData* d, int instance, int capab
   dl_joint_torque(tau_law, J, W, d->qvel, nv, g->joint_power_injection);
   out += nv;
 
-  mjtNum* w_dof = mj_stackAllocNum(d, nv);
-  mjtNum* limit = mj_stackAllocNum(d, nv);
+  mjtNum w[2];  // kinetic weights (leader, follower) of V
+  dl_kinetic_weights(w, g);
+  const mjtNum* limit = c->limit;
   mjtNum* tau_cmd = mj_stackAllocNum(d, nv);
-  dof_weights(w_dof, limit, m, cfg, law);
   if (cfg->sampled) {  // the torque held during step k - 1 (the plugin's actuators' force)
     mju_zero(tau_cmd, nv);
     for (int a = 0; a < m->nu; a++) {
-      if (m->actuator_plugin[a] == law && m->actuator_trntype[a] == mjTRN_JOINT) {
-        tau_cmd[m->jnt_dofadr[m->actuator_trnid[2*a]]] = d->actuator_force[a];
-      }
+      if (c->act_dof[a] >= 0) tau_cmd[c->act_dof[a]] = d->actuator_force[a];
     }
   } else {
     mju_copy(tau_cmd, tau_law, nv);
@@ -206,9 +288,10 @@ static void monitor_compute(const mjModel* m, mjData* d, int instance, int capab
   mjtNum* saturated = tau + nv;
   for (int j = 0; j < nv; j++) {
     mjtNum kin_j = 0.5 * qd[j] * Mqd[j];  // M is block diagonal: per-arm sums are exact
-    mjtNum wq = w_dof[j] * qd[j];
+    mjtNum w_j = c->arm[j] < 0 ? 0.0 : w[c->arm[j]];
+    mjtNum wq = w_j * qd[j];
     kin += kin_j;
-    kin_w += kin_j * w_dof[j];
+    kin_w += kin_j * w_j;
     P_damp -= wq * m->dof_damping[j] * qd[j];
     P_inj += wq * qd[j];
     P_samp += wq * (tau_cmd[j] - tau_law[j]);
@@ -225,8 +308,7 @@ static void monitor_compute(const mjModel* m, mjData* d, int instance, int capab
   }
   mjtNum P_follower = 0;
   if (g->strategy == DL_PF && (g->follower_kv != 0 || g->follower_kv_rot != 0)) {
-    mjtNum w[2], lin = 0, ang = 0;
-    dl_kinetic_weights(w, g);
+    mjtNum lin = 0, ang = 0;
     for (int i = 0; i < 3; i++) {
       lin += s.xdot[1][i] * s.xdot[1][i];
       ang += s.xdot[1][3+i] * s.xdot[1][3+i];
@@ -270,6 +352,8 @@ mjPLUGIN_LIB_INIT(dualarm_monitor) {
   plugin.nstate = monitor_nstate;
   plugin.nsensordata = monitor_nsensordata;
   plugin.init = monitor_init;
+  plugin.destroy = monitor_destroy;
+  plugin.copy = monitor_copy;
   plugin.reset = monitor_reset;
   plugin.compute = monitor_compute;
   mjp_registerPlugin(&plugin);
