@@ -9,7 +9,13 @@ them: monitor_plugin.c) and with the Python reference monitor (its `_process` co
 in numpy from the scratch MjData's quantities). Printed: the median over rounds of the mean
 `_process` time per block (us) and per state (us/state), the ratio reference / C, and for the
 C monitor the whole `observe_rows` hand-over per state (the block copies, the joint-limit
-check and `_process`). The machines are shared and noisy: read the ratios.
+check and `_process`).
+
+Then the whole runner loop (`runner.run`'s wall time, no sinks, us per physics step) of the
+compiled backend with the C monitor, against the same run whose blocks ignore the C audit
+and compute everything with the numpy reference from the sensor rows' MuJoCo quantities (the
+compiled monitor path as it was before the audit moved into C), paired in rounds, for RK4 and
+implicitfast. The machines are shared and noisy: read the ratios.
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ import statistics
 import time
 from collections.abc import Callable
 from typing import Any
+
+import numpy as np
 
 from dualarm_sim.monitor.energy_monitor import EnergyMonitor
 from dualarm_sim.runner import run
@@ -68,8 +76,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     print(
-        f"EnergyMonitor._process per block (500 states) and per state, {args.duration:g}-s "
-        f"runs, compiled backend, median of {args.repeats} rounds"
+        "EnergyMonitor._process per block (mean; blocks of up to 500 states) and per state, "
+        f"{args.duration:g}-s runs, compiled backend, median of {args.repeats} rounds"
     )
     head = ("", "C us/blk", "C us/st", "py us/blk", "py us/st", "py/C", "C feed us/st")
     print(f"{head[0]:16s}" + "".join(f"{h:>13s}" for h in head[1:]))
@@ -89,6 +97,47 @@ def main() -> None:
             statistics.median(x[2] for x in c),
         )
         print(f"{name:16s}" + "".join(f"{v:13.2f}" for v in cols))
+    runner_loop(args.duration, args.repeats)
+
+
+def _numpy_blocks() -> Callable[[], None]:
+    """Make C-fed blocks use the numpy reference (returns the undo)."""
+    saved = EnergyMonitor._from_audit, EnergyMonitor._audit_mismatch
+
+    def reference(self: EnergyMonitor, lo: int, nb: int) -> None:
+        self._reference(slice(lo, lo + nb), slice(0, nb))
+
+    EnergyMonitor._from_audit = reference  # type: ignore[method-assign]
+    EnergyMonitor._audit_mismatch = lambda self, lo, nb: np.zeros(0, dtype=int)  # type: ignore[method-assign]
+
+    def undo() -> None:
+        EnergyMonitor._from_audit, EnergyMonitor._audit_mismatch = saved  # type: ignore[method-assign]
+
+    return undo
+
+
+def runner_loop(duration: float, repeats: int) -> None:
+    print(f"\nrunner.run loop, no sinks, pp_hold {duration:g} s, compiled backend + C monitor rows")
+    print(f"{'':16s}{'C audit us/step':>17s}{'numpy us/step':>15s}{'numpy/C':>9s}")
+    for integrator in ("RK4", "implicitfast"):
+        s = load_scenario(
+            "pp_hold",
+            [f"run.duration={duration}", "controller.backend=compiled",
+             f"model.integrator={integrator}"],
+        )  # fmt: skip
+        n = round(duration / s.model.timestep)
+        c, py = [], []
+        for _ in range(repeats):
+            c.append(run(s, write_files=False).summary["wall_time_s"] / n * 1e6)
+            undo = _numpy_blocks()
+            try:
+                py.append(run(s, write_files=False).summary["wall_time_s"] / n * 1e6)
+            finally:
+                undo()
+        ratio = statistics.median(p / q for p, q in zip(py, c, strict=True))
+        print(
+            f"{integrator:16s}{statistics.median(c):15.2f}{statistics.median(py):13.2f}{ratio:9.2f}"
+        )
 
 
 if __name__ == "__main__":
