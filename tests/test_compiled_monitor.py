@@ -40,17 +40,27 @@ SHIPPED = {
     "realistic_sensor": "0.1",  # sampled, noisy sensor
     "sampled_delay": "0.1",
 }
-# The booked terms no shipped scenario exercises (tests/test_power_terms.py's runs, shorter).
+SATURATE = (
+    "model.torque_limit_scale=0.3",
+    "initial.leader_qvel=[2.0, -2.0, 2.0, 0.0, 0.0, 0.0]",
+    "initial.follower_qvel=[-2.0, 2.0, -2.0, 0.0, 0.0, 0.0]",
+)
+SAMPLED = ("controller.mode=sampled", "controller.rate_hz=500", "model.timestep=0.00025")
+# Every booked term in both strategies (tests/test_power_terms.py's runs, shorter): the
+# follower damping (PF only) and the joint damping are exercised by no shipped scenario.
 TERMS = {
-    "pf-follower-damping": ("pf_hold", "controller.follower_kv=30", "controller.follower_kv_rot=1"),
-    "pf-joint-damping": ("pf_hold", "model.joint_damping=2"),
-    "pp-joint-damping": ("pp_hold", "model.joint_damping=2"),
-    "pf-injected": ("pf_hold", "testing.joint_power_injection=1"),
-    "pp-saturation": ("pp_hold", "model.torque_limit_scale=0.3",
-                      "initial.leader_qvel=[2.0, -2.0, 2.0, 0.0, 0.0, 0.0]"),
-    "pf-sampling": ("pf_hold", "controller.mode=sampled", "controller.rate_hz=500",
-                    "model.timestep=0.00025"),
-}  # fmt: skip
+    "P_joint_damping": ("model.joint_damping=2", BOTH_MOVE),
+    "P_follower_damping": ("controller.follower_kv=30", "controller.follower_kv_rot=1", BOTH_MOVE),
+    "P_injected": ("testing.joint_power_injection=1", BOTH_MOVE),
+    "P_saturation": SATURATE,
+    "P_sampling": (*SAMPLED, BOTH_MOVE),
+}
+TERM_CASES = [
+    (term, name)
+    for term in TERMS
+    for name in ("pp_hold", "pf_hold")
+    if not (term == "P_follower_damping" and name == "pp_hold")  # a PF option
+]
 
 # The C audit (monitor_plugin.c, lyapunov.c) evaluates the reference's formulas on the same
 # MuJoCo numbers, but sums in another order (J qd, J^T W, the weighted kinetic energy,
@@ -142,20 +152,13 @@ def test_compiled_monitor_agrees_with_python_monitor(tmp_path: Path, name: str) 
         assert np.max(np.abs(a.monitor.fields["P_ref"])) > 0.01
 
 
-@pytest.mark.parametrize("case", sorted(TERMS))
-def test_compiled_monitor_books_every_power_term_like_python(tmp_path: Path, case: str) -> None:
-    name, *overrides = TERMS[case]
-    a, b = _pair(tmp_path, name, *overrides, BOTH_MOVE, "run.duration=0.15")
+@pytest.mark.parametrize(("term", "name"), TERM_CASES, ids=[f"{n[:2]}-{t}" for t, n in TERM_CASES])
+def test_compiled_monitor_books_every_power_term_like_python(
+    tmp_path: Path, term: str, name: str
+) -> None:
+    a, b = _pair(tmp_path, name, *TERMS[term], "run.duration=0.15")
     _assert_agree(a, b)
-    term = {
-        "follower": "P_follower_damping",
-        "joint": "P_joint_damping",
-        "injected": "P_injected",
-        "saturation": "P_saturation",
-        "sampling": "P_sampling",
-    }
-    booked = next(v for k, v in term.items() if k in case)  # fmt: skip
-    assert np.max(np.abs(a.monitor.fields[booked])) > 1e-3  # the term is exercised
+    assert np.max(np.abs(a.monitor.fields[term])) > 1e-3  # the term is exercised
 
 
 class Interrupt:
