@@ -470,8 +470,8 @@ class EnergyMonitor:
             # than the monitor's (the final state after a jump at the last instant), or, in
             # sampled mode, state 0, whose commanded torque is step 0's (known one row later)
             redo = self._audit_mismatch(lo, nb)
-            if self.sampled and glo == 0:
-                redo = np.union1d(redo, [0])
+            if self.sampled and glo == 0 and not (redo.size and redo[0] == 0):
+                redo = np.concatenate([[0], redo])  # (sorted, like flatnonzero's)
             if redo.size:
                 self._reference(lo + redo, redo)
             self.n_from_audit += nb
