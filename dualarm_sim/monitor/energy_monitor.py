@@ -54,7 +54,7 @@ state, V, the powers) is computed for a whole block at once with numpy, which is
 monitor near the cost of the physics step (benchmarks/bench_pipeline.py). The compiled feed
 (`observe_rows`) brings those per-state quantities too, computed in C inside the step (the
 monitor sensor plugin, native/src/monitor_plugin.c): its blocks copy them (`_from_audit`),
-~5x cheaper per block than the numpy reference (benchmarks/bench_monitor_block.py), and redo
+~5-14x cheaper per block than the numpy reference (benchmarks/bench_monitor_block.py), and redo
 in numpy only the states the C audit cannot book (`_process`). The numpy path (`observe`,
 `_reference`) stays the reference the two are tested against (tests/test_compiled_monitor.py).
 """
