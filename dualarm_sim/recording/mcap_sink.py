@@ -185,6 +185,9 @@ class McapSink:
         self._writer: foxglove.mcap.MCAPWriter | None = None
         self._channels: list[tuple[str, RowCodec, Callable[[bytes, int], None]]] = []
         self._all_channels: list[foxglove.Channel] = []
+        self.stage_cpu_s = {"encode": 0.0, "write": 0.0, "flush": 0.0}
+        """CPU time [s] of the thread that wrote the blocks, per stage: protobuf encoding,
+        the writer's per-message calls (records, lz4 chunks), the per-block flush."""
 
     def open(self, header: RunHeader) -> None:
         """Create the file; write metadata, attachments, channels and the scene."""
@@ -294,14 +297,17 @@ class McapSink:
                 self._error = exc
 
     def _write(self, block: Block) -> None:
-        """Encode the block (vectorised), write it in time order, flush."""
+        """Encode the block (vectorised), write it in time order, flush; the writer thread's
+        CPU time of each stage is added to `stage_cpu_s`."""
         assert self._writer is not None
+        c0 = time.thread_time()
         t = block.t_ns.tolist()
         encoded = [
             (log, codec.encode_block(block.topics[topic])) for topic, codec, log in self._channels
         ]
         tf_t = block.tf_t_ns.tolist()
         tf_msgs = self._tf_encoder.encode_block(block.tf_t_ns, block.tf_pose) if tf_t else []
+        c1 = time.thread_time()
         j, k = 0, len(tf_t)
         tf_log = self._tf_log
         for i, t_i in enumerate(t):
@@ -312,8 +318,14 @@ class McapSink:
                 log(msgs[i], t_i)
         for jj in range(j, k):
             tf_log(tf_msgs[jj], tf_t[jj])
+        c2 = time.thread_time()
         self._writer.flush()
         self.n_steps += len(t)  # after the flush: these steps survive a kill
+        c3 = time.thread_time()
+        cpu = self.stage_cpu_s
+        cpu["encode"] += c1 - c0
+        cpu["write"] += c2 - c1
+        cpu["flush"] += c3 - c2
 
     def close(self, status: str) -> None:
         """Write the ``dualarm_close`` record and finish the file (summary, footer)."""

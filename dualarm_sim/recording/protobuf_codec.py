@@ -14,6 +14,7 @@ into their columns, then slicing it into ``n`` messages. Emitting explicit zeros
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -116,15 +117,17 @@ class RowCodec:
         return raw.view("<f8").reshape(n, self.width).astype(np.float64, copy=False)
 
 
+@functools.lru_cache(maxsize=4096)
+def _timestamp_field(number: int, value: int) -> bytes:
+    """One varint field of a Timestamp (empty for 0). Cached: at a fixed pose rate a run has
+    one seconds value per second and a handful of distinct nanos values."""
+    return _tag(number, _WIRE_VARINT) + varint(value) if value else b""
+
+
 def _timestamp_bytes(t_ns: int) -> bytes:
     """google.protobuf.Timestamp body for `t_ns` >= 0 (zero fields omitted, as protobuf does)."""
     seconds, nanos = divmod(int(t_ns), 1_000_000_000)
-    out = b""
-    if seconds:
-        out += _tag(1, _WIRE_VARINT) + varint(seconds)
-    if nanos:
-        out += _tag(2, _WIRE_VARINT) + varint(nanos)
-    return out
+    return _timestamp_field(1, seconds) + _timestamp_field(2, nanos)
 
 
 class FrameTransformsEncoder:

@@ -32,6 +32,7 @@ import queue
 import threading
 import warnings
 from pathlib import Path
+from time import thread_time
 from typing import Literal
 
 import mujoco
@@ -62,6 +63,7 @@ from .rerun_blueprint import (
     build_blueprint,
     topic_parts,
 )
+from .rerun_columns import ScalarColumns
 
 _STOP = object()
 
@@ -178,7 +180,11 @@ class RerunSink:
         application_id: Rerun application id (recordings of one id share a blueprint).
         recording_id: Rerun recording id; default a fresh random one.
         max_pending_blocks: bound of the worker queue [blocks].
-        chunk_steps: steps per `send_columns` call (each call costs ~0.1-0.25 ms).
+        chunk_steps: steps per `send_columns` call per entity (default 5000: 5 s at 1 kHz).
+            Each call has a fixed cost (~0.1-0.2 ms of CPU in the SDK, on the caller and on
+            Rerun's threads) for ~50 entities, so 1000-step chunks cost ~2x the CPU per step of
+            5000-step ones; a live viewer then updates every `chunk_steps` steps and a killed
+            run's ``.rrd`` lacks up to that many steps (the MCAP is the record).
         drop_when_behind: drop a block instead of waiting when the queue is full; default True
             for ``spawn`` (never make the physics wait on a viewer), False for ``save``.
     """
@@ -191,7 +197,7 @@ class RerunSink:
         application_id: str = "dualarm_sim",
         recording_id: str | None = None,
         max_pending_blocks: int = 4,
-        chunk_steps: int = 1000,
+        chunk_steps: int = 5000,
         drop_when_behind: bool | None = None,
     ) -> None:
         if mode not in ("save", "spawn"):
@@ -212,6 +218,11 @@ class RerunSink:
         self._worker: threading.Thread | None = None
         self._error: BaseException | None = None
         self._rec: rr.RecordingStream | None = None
+        self.stage_cpu_s = {"columns": 0.0, "send_columns": 0.0, "markers": 0.0, "poses": 0.0}
+        """CPU time [s] of the worker thread per stage: building the Arrow columns, the
+        `send_columns` calls of the per-step entities (the SDK's work on the calling thread),
+        the derived markers and force arrow, the body poses. Rerun's own threads (encoding,
+        the file writer) are not in here: they show in the process CPU time."""
 
     # -- Sink interface -------------------------------------------------------------------
 
@@ -235,6 +246,7 @@ class RerunSink:
             )
         self._rec = rec
         self._fields = [(topic, part.entity, sl) for topic, part, sl in topic_parts(header)]
+        self._scalars = ScalarColumns()
         self._bodies = [body_entity(b) for b in header.body_names]
         self._columns = {  # (topic, field) -> column slice, for the derived markers and arrow
             (topic, name): sl for topic in header.topics
@@ -510,16 +522,31 @@ class RerunSink:
         )
 
     def _send(self, block: Block) -> None:
+        """One chunk: every per-step entity, the derived markers and arrow, the body poses;
+        the worker's CPU time of each stage is added to `stage_cpu_s`."""
         rec = self._rec
         assert rec is not None
+        cpu = self.stage_cpu_s
         if block.n_steps:
+            c0 = thread_time()
+            # one time column (its Arrow array built once) for every entity
             time = [rr.TimeColumn(TIMELINE, duration=block.t_ns.astype("timedelta64[ns]"))]
-            for topic, entity, sl in self._fields:
-                values = np.ascontiguousarray(block.topics[topic][:, sl])
-                rec.send_columns(entity, indexes=time, columns=rr.Scalars.columns(scalars=values))
+            columns = [
+                (entity, self._scalars.column(block.topics[topic][:, sl]))
+                for topic, entity, sl in self._fields
+            ]
+            c1 = thread_time()
+            for entity, column in columns:
+                rec.send_columns(entity, indexes=time, columns=[column])
+            c2 = thread_time()
             self._send_markers(block)
             self._send_force_arrow(block)
+            c3 = thread_time()
+            cpu["columns"] += c1 - c0
+            cpu["send_columns"] += c2 - c1
+            cpu["markers"] += c3 - c2
         if len(block.tf_t_ns):
+            c0 = thread_time()
             time = [rr.TimeColumn(TIMELINE, duration=block.tf_t_ns.astype("timedelta64[ns]"))]
             quat = xyzw_from_wxyz(block.tf_pose[:, :, 3:7])
             for b, entity in enumerate(self._bodies):
@@ -531,3 +558,4 @@ class RerunSink:
                         quaternion=np.ascontiguousarray(quat[:, b]),
                     ),
                 )
+            cpu["poses"] += thread_time() - c0
