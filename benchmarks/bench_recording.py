@@ -1,13 +1,26 @@
-"""Per-step cost of recording: no recording, Recorder alone, + MCAP, + Rerun (save), both.
+"""CPU cost of the sinks per physics step, per sink and per stage, on a run's real blocks.
 
-Synthetic payload with ARCHITECTURE.md's ``/monitor`` (13 floats) and ``/control`` layout
-(79 floats; ``--control-pad N`` adds an extra N-wide field, e.g. 23 for 102), 20 body poses at
-``--tf-rate`` Hz, ``--steps`` steps of 1 ms. Each configuration runs ``--repeats`` times; the
-table shows the median wall time per step including `close()` (the last block, the MCAP summary,
-the ``.rrd`` footer), the increment over the bare loop, and the worst single step (the step
-that fills a block and writes it).
+The rows are a real run's: a 2-s pp_hold run is recorded in memory (its header: the
+runner's /monitor and /control layouts, the model, the 16 bodies at the scenario's pose
+rate), then its rows are tiled to ``--steps`` steps and fed to a `Recorder` as the runner
+feeds it: 500-row `append_block` calls, the pose samples of each block's span first. Each
+configuration runs ``--repeats`` times, interleaved (one round runs every configuration once),
+and the tables show medians, all per physics step:
 
-    .venv/bin/python benchmarks/bench_recording.py [--steps 10000] [--repeats 5]
+- pass 1, fed as fast as possible (feed + `close`):
+  ``caller``: the feeding thread's wall time (what `append_block` + `close` keep it busy);
+  ``CPU``: the process CPU time (every thread: the caller, the sinks' Python threads,
+  Rerun's and foxglove's own native threads); ``+CPU``: over "Recorder only";
+  per sink, its Python thread's CPU by stage (`McapSink.stage_cpu_s`,
+  `RerunSink.stage_cpu_s`) and "SDK threads": the process CPU the sink adds that no Python
+  thread of ours spent (Rerun's encoder and file writer; foxglove writes on the caller).
+- pass 2, the stepping thread emulated (``--step-us`` of GIL-free sleep per step, as the
+  compiled runner steps a block in C with the GIL released, then `append_block`):
+  ``GIL wait``: how much later than the sleep the stepping thread runs Python again, over
+  "Recorder only" (the OS timer slack): the time it waits for the GIL the sinks' Python
+  threads hold, or for a core. A sink thread holds the GIL at most for its own CPU time.
+
+    python benchmarks/bench_recording.py [--steps 10000] [--repeats 5] [--step-us 25]
 """
 
 from __future__ import annotations
@@ -16,128 +29,184 @@ import argparse
 import statistics
 import tempfile
 import time
-from collections.abc import Callable
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
-import mujoco
 import numpy as np
 
 from dualarm_sim.recording import McapSink, Recorder, RerunSink, RunHeader, Sink
+from dualarm_sim.recording.header import Block
+from dualarm_sim.runner import run
+from dualarm_sim.scenario import load_scenario
+from dualarm_sim.sinks import run_header
 
-MONITOR = tuple(
-    (name, 1)
-    for name in (
-        "V", "V_kinetic", "V_potential", "dVdt", "dVdt_predicted", "P_joint_damping",
-        "P_saturation", "P_follower_damping", "P_injected", "P_known", "residual",
-        "energy_mujoco_kinetic", "energy_mujoco_spring",
-    )
-)  # fmt: skip
-CONTROL = (
-    ("pose_error_leader", 6), ("pose_error_follower", 6), ("wrench_leader", 6),
-    ("wrench_follower", 6), ("sensor_force", 3), ("sensor_torque", 3), ("internal_force", 1),
-    ("qpos", 12), ("qvel", 12), ("tau", 12), ("saturated", 12),
-)  # fmt: skip
-N_BODIES = 20
-DT = 0.001  # [s]
+FEED_ROWS = 500  # rows per append_block, as the runner hands them over
+DT_NS = 1_000_000  # 1 ms
 
 
-def synthetic_header(control_pad: int) -> RunHeader:
-    """A header with a 20-body model (one capsule and one box per body)."""
-    bodies = "".join(
-        f'<body name="b{i}" pos="{0.1 * i} 0 0.5"><freejoint/>'
-        f'<geom type="capsule" fromto="0 0 0 0 0 0.2" size="0.03"/>'
-        f'<geom type="box" size="0.02 0.02 0.02" pos="0 0 0.2"/></body>'
-        for i in range(N_BODIES)
-    )
-    spec = mujoco.MjSpec.from_string(f"<mujoco><worldbody>{bodies}</worldbody></mujoco>")
-    model = spec.compile()
-    mjb = np.zeros(mujoco.mj_sizeModel(model), np.uint8)
-    mujoco.mj_saveModel(model, None, mjb)
-    control = (*CONTROL, ("pad", control_pad)) if control_pad else CONTROL
-    return RunHeader(
-        run_name="bench",
-        metadata={"purpose": "benchmark"},
-        model_xml=spec.to_xml(),
-        model_mjb=mjb.tobytes(),
-        topics={"/monitor": MONITOR, "/control": control},
-        body_names=tuple(f"b{i}" for i in range(N_BODIES)),
-    )
+class _Capture:
+    """A sink that keeps the blocks (the source of the benchmark's rows)."""
+
+    def __init__(self) -> None:
+        self.blocks: list[Block] = []
+
+    def open(self, header: RunHeader) -> None:
+        self.header = header
+
+    def write_block(self, block: Block) -> None:
+        self.blocks.append(block)
+
+    def close(self, status: str) -> None:
+        pass
 
 
-def run_once(
-    header: RunHeader,
-    make_sinks: Callable[[Path], list[Sink]] | None,
+def recorded_run() -> tuple[RunHeader, dict[str, np.ndarray], np.ndarray, float]:
+    """A 2-s pp_hold run's header, rows per topic (n, width), poses (k, n_bodies, 7) and pose
+    rate [Hz]."""
+    capture = _Capture()
+    scenario = load_scenario("pp_hold", ["run.duration=2"])
+    rate = scenario.record.tf_rate_hz
+
+    def sinks(setup: Any, run_dir: Path) -> Recorder:
+        return Recorder(run_header(setup), [capture], tf_rate_hz=rate, timestep=1e-3)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run(scenario, out_dir=Path(tmp), sinks=sinks)
+    blocks = capture.blocks
+    rows = {t: np.concatenate([b.topics[t] for b in blocks]) for t in capture.header.topics}
+    poses = np.concatenate([b.tf_pose for b in blocks])
+    return capture.header, rows, poses, rate
+
+
+def feed(
+    rec: Recorder,
+    rows: dict[str, np.ndarray],
+    poses: np.ndarray,
     steps: int,
-    tf_rate_hz: float,
-    workdir: Path,
-) -> tuple[float, float]:
-    """One run; returns (wall time per step incl. close [us], worst step [ms])."""
-    rng = np.random.default_rng(0)
-    mon = rng.standard_normal((steps, header.topic_width("/monitor")))
-    con = rng.standard_normal((steps, header.topic_width("/control")))
-    pose = rng.standard_normal((steps // 10 + 2, N_BODIES, 7))
-    worst = 0
-    if make_sinks is None:  # the bare loop: same data access, nothing recorded
-        start = time.perf_counter_ns()
-        for i in range(steps):
-            t0 = time.perf_counter_ns()
-            rows = {"/monitor": mon[i], "/control": con[i]}
-            if i % 10 == 0:
-                _ = pose[i // 10]
-            worst = max(worst, time.perf_counter_ns() - t0)
-        total = time.perf_counter_ns() - start
-        return total / steps / 1e3, worst / 1e6
-    start = time.perf_counter_ns()
-    rec = Recorder(header, make_sinks(workdir), tf_rate_hz=tf_rate_hz, timestep=DT)
-    for i in range(steps):
-        t0 = time.perf_counter_ns()
-        t_ns = i * 1_000_000
-        rows = {"/monitor": mon[i], "/control": con[i]}
-        rec.append(t_ns, rows)
-        if rec.pose_due(t_ns):
-            rec.append_pose(t_ns, pose[i // 10])
-        worst = max(worst, time.perf_counter_ns() - t0)
-    rec.close("ok")
-    total = time.perf_counter_ns() - start
-    return total / steps / 1e3, worst / 1e6
+    period_ns: int,
+    on_block: Callable[[], None] | None = None,
+) -> None:
+    """`steps` steps of the tiled rows in `FEED_ROWS`-row blocks, poses of each span first."""
+    n_rows, n_poses = len(next(iter(rows.values()))), len(poses)
+    k = 0
+    for a in range(0, steps, FEED_ROWS):
+        b = min(a + FEED_ROWS, steps)
+        if on_block is not None:
+            on_block()
+        t = np.arange(a, b, dtype=np.int64) * DT_NS
+        for t_pose in range(-(-a * DT_NS // period_ns) * period_ns, b * DT_NS, period_ns):
+            if rec.pose_due(t_pose):
+                rec.append_pose(t_pose, poses[k % n_poses])
+                k += 1
+        idx = np.arange(a, b) % n_rows
+        rec.append_block(t, {topic: r[idx] for topic, r in rows.items()})
+
+
+@contextmanager
+def thread_cpu_recorded() -> Iterator[None]:
+    """Record each sink thread's total CPU time when it ends (`thread_cpu_s` on the sink)."""
+    saved = {cls: cls._run for cls in (McapSink, RerunSink)}
+
+    def timed(run_fn: Callable[[Any], None]) -> Callable[[Any], None]:
+        def wrapper(self: Any) -> None:
+            try:
+                run_fn(self)
+            finally:
+                self.thread_cpu_s = time.thread_time()
+
+        return wrapper
+
+    for cls, fn in saved.items():
+        cls._run = timed(fn)  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        for cls, fn in saved.items():
+            cls._run = fn  # type: ignore[method-assign]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--tf-rate", type=float, default=100.0, help="[Hz]")
-    parser.add_argument("--control-pad", type=int, default=0, help="extra /control floats")
+    parser.add_argument("--step-us", type=float, default=25.0, help="emulated physics [us/step]")
     args = parser.parse_args()
-    header = synthetic_header(args.control_pad)
-    configs: dict[str, Callable[[Path], list[Sink]] | None] = {
-        "no recording": None,
+    header, rows, poses, rate = recorded_run()
+    period_ns = round(1e9 / rate)
+    configs: dict[str, Callable[[Path], list[Sink]]] = {
         "Recorder only": lambda d: [],
-        "Recorder+MCAP": lambda d: [McapSink(d / "run.mcap")],
-        "Recorder+Rerun(save)": lambda d: [RerunSink(mode="save", path=d / "run.rrd")],
-        "Recorder+MCAP+Rerun": lambda d: [
-            McapSink(d / "run.mcap"),
+        "+ MCAP": lambda d: [McapSink(d / "run.mcap", threaded=True)],
+        "+ Rerun (save)": lambda d: [RerunSink(mode="save", path=d / "run.rrd")],
+        "+ MCAP + Rerun": lambda d: [
+            McapSink(d / "run.mcap", threaded=True),
             RerunSink(mode="save", path=d / "run.rrd"),
         ],
     }
+    per_step: dict[str, dict[str, list[float]]] = {n: defaultdict(list) for n in configs}
+
+    def once(name: str, make: Callable[[Path], list[Sink]], emulate: bool) -> None:
+        out = per_step[name]
+        waits: list[float] = []
+        sleep_s = FEED_ROWS * args.step_us * 1e-6
+
+        def physics() -> None:  # GIL-free, like a block stepped in C
+            t0 = time.perf_counter()
+            time.sleep(sleep_s)
+            waits.append(time.perf_counter() - t0 - sleep_s)
+
+        with tempfile.TemporaryDirectory() as tmp:
+            sinks = make(Path(tmp))
+            rec = Recorder(header, sinks, tf_rate_hz=rate, timestep=DT_NS * 1e-9)
+            w0, c0 = time.perf_counter(), time.process_time()
+            feed(rec, rows, poses, args.steps, period_ns, physics if emulate else None)
+            rec.close("ok")
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        us = 1e6 / args.steps
+        if emulate:
+            out["GIL wait"].append(sum(waits) * us)
+            return
+        out["caller"].append(wall * us)
+        out["CPU"].append(cpu * us)
+        python_threads = 0.0
+        for sink in sinks:
+            kind = "MCAP" if isinstance(sink, McapSink) else "Rerun"
+            python_threads += sink.thread_cpu_s  # type: ignore[attr-defined]
+            out[f"{kind} thread"].append(sink.thread_cpu_s * us)  # type: ignore[attr-defined]
+            for stage, s in getattr(sink, "stage_cpu_s", {}).items():  # (older sinks: none)
+                out[f"{kind}: {stage}"].append(s * us)
+        out["Python threads"].append(python_threads * us)
+
+    with thread_cpu_recorded():
+        for emulate in (False, True):
+            for _ in range(args.repeats):
+                for name, make in configs.items():
+                    once(name, make, emulate)
+
+    med = {n: {k: statistics.median(v) for k, v in d.items()} for n, d in per_step.items()}
+    base = med["Recorder only"]
     widths = {t: header.topic_width(t) for t in header.topics}
     print(
-        f"{args.steps} steps, {widths} floats/step, {N_BODIES} bodies at {args.tf_rate:g} Hz, "
-        f"median of {args.repeats}"
+        f"{args.steps} steps of pp_hold rows {widths} in {FEED_ROWS}-row blocks, "
+        f"{len(header.body_names)} bodies at {rate:g} Hz; median of {args.repeats} rounds; "
+        "us per physics step"
     )
-    results: dict[str, tuple[float, float]] = {}
-    for name, make in configs.items():
-        per_step, worst = [], []
-        for _ in range(args.repeats):
-            with tempfile.TemporaryDirectory() as tmp:
-                us, ms = run_once(header, make, args.steps, args.tf_rate, Path(tmp))
-                per_step.append(us)
-                worst.append(ms)
-        results[name] = (statistics.median(per_step), statistics.median(worst))
-    base = results["no recording"][0]
-    print(f"{'configuration':<24}{'us/step':>10}{'+us/step':>10}{'worst step [ms]':>17}")
-    for name, (us, ms) in results.items():
-        print(f"{name:<24}{us:>10.2f}{us - base:>10.2f}{ms:>17.2f}")
+    print(f"{'':18s}{'caller':>9s}{'CPU':>9s}{'+CPU':>9s}{'SDK thr.':>10s}{'GIL wait':>10s}")
+    for name, m in med.items():
+        # process CPU the sinks add that neither the caller nor a sink's Python thread spent
+        sdk = m["CPU"] - base["CPU"] - m.get("Python threads", 0.0)
+        print(
+            f"{name:18s}{m['caller']:9.2f}{m['CPU']:9.2f}{m['CPU'] - base['CPU']:9.2f}"
+            f"{sdk if name != 'Recorder only' else 0.0:10.2f}"
+            f"{m['GIL wait'] - base['GIL wait']:10.2f}"
+        )
+    print(f"\nsink threads' CPU by stage ({args.step_us:g} us/step emulated physics in pass 2)")
+    for name, m in med.items():
+        stages = [k for k in m if ":" in k or k.endswith(" thread")]
+        if stages:
+            print(f"{name}: " + ", ".join(f"{k} {m[k]:.2f}" for k in stages))
 
 
 if __name__ == "__main__":

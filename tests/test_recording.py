@@ -614,6 +614,30 @@ def test_rerun_replay_is_identical_to_live(smooth: dict, tmp_path: Path) -> None
     assert compare.returncode == 0, compare.stdout[-2000:] + compare.stderr[-2000:]
 
 
+def test_rerun_columns_are_the_ones_rerun_builds() -> None:
+    """The sink's prebuilt columns carry the descriptors and Arrow arrays (types, offsets,
+    values: float64 scalars, float32 transforms) of Rerun's own ``.columns()`` builders."""
+    import rerun as rr
+
+    from dualarm_sim.recording.rerun_columns import ScalarColumns, TransformColumns
+
+    rng = np.random.default_rng(3)
+    scalars = ScalarColumns()
+    for k in (1, 3, 6):
+        values = rng.standard_normal((37, 24))[:, 5 : 5 + k]  # a strided slice, as in a block
+        ours = scalars.column(values)
+        (theirs,) = rr.Scalars.columns(scalars=values if k > 1 else values[:, 0])
+        assert str(ours.component_descriptor()) == str(theirs.component_descriptor())
+        assert ours.as_arrow_array().equals(theirs.as_arrow_array()), k
+    pose = rng.standard_normal((11, 16, 7))
+    ours_t = TransformColumns().columns(pose[:, 2, 0:3], pose[:, 2, 3:7])
+    theirs_t = rr.Transform3D.columns(translation=pose[:, 2, 0:3], quaternion=pose[:, 2, 3:7])
+    assert len(ours_t) == len(theirs_t) == 2
+    for a, b in zip(ours_t, theirs_t, strict=True):
+        assert str(a.component_descriptor()) == str(b.component_descriptor())
+        assert a.as_arrow_array().equals(b.as_arrow_array())
+
+
 def test_rerun_sink_needs_a_path_in_save_mode() -> None:
     with pytest.raises(ValueError, match="path"):
         RerunSink(mode="save")

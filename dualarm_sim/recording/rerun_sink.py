@@ -63,7 +63,7 @@ from .rerun_blueprint import (
     build_blueprint,
     topic_parts,
 )
-from .rerun_columns import ScalarColumns
+from .rerun_columns import ScalarColumns, TransformColumns
 
 _STOP = object()
 
@@ -247,6 +247,7 @@ class RerunSink:
         self._rec = rec
         self._fields = [(topic, part.entity, sl) for topic, part, sl in topic_parts(header)]
         self._scalars = ScalarColumns()
+        self._transforms = TransformColumns()
         self._bodies = [body_entity(b) for b in header.body_names]
         self._columns = {  # (topic, field) -> column slice, for the derived markers and arrow
             (topic, name): sl for topic in header.topics
@@ -457,7 +458,7 @@ class RerunSink:
             if idx.size:
                 time = [rr.TimeColumn(TIMELINE, duration=block.t_ns[idx].astype("timedelta64[ns]"))]
                 rec.send_columns(SETPOINT_MARKERS, indexes=time,
-                                 columns=rr.Scalars.columns(scalars=V[idx, 0]))  # fmt: skip
+                                 columns=[self._scalars.column(V[idx])])  # fmt: skip
                 h = self._timestep
                 text = [
                     f"setpoint step: V jumps by {P_set[i, 0] * h:+.6g} J" if h else "setpoint step"
@@ -475,7 +476,7 @@ class RerunSink:
             if idx.size:
                 time = [rr.TimeColumn(TIMELINE, duration=block.t_ns[idx].astype("timedelta64[ns]"))]
                 rec.send_columns(AUDITED_RESIDUAL, indexes=time,
-                                 columns=rr.Scalars.columns(scalars=residual[idx, 0]))  # fmt: skip
+                                 columns=[self._scalars.column(residual[idx])])  # fmt: skip
         if dVdt is not None and audited is not None:
             # the verdict's sign test: dV/dt against the reference port's power (THEORY 7;
             # P_ref = 0 with fixed targets, and in recordings made before it existed)
@@ -485,7 +486,7 @@ class RerunSink:
             if idx.size:
                 time = [rr.TimeColumn(TIMELINE, duration=block.t_ns[idx].astype("timedelta64[ns]"))]
                 rec.send_columns(POSITIVE_MARKERS, indexes=time,
-                                 columns=rr.Scalars.columns(scalars=dVdt[idx, 0]))  # fmt: skip
+                                 columns=[self._scalars.column(dVdt[idx])])  # fmt: skip
 
     def _send_V_end(self) -> None:
         """V's final value as a flat line over the run: the reference V settles to (PF's V
@@ -550,12 +551,6 @@ class RerunSink:
             time = [rr.TimeColumn(TIMELINE, duration=block.tf_t_ns.astype("timedelta64[ns]"))]
             quat = xyzw_from_wxyz(block.tf_pose[:, :, 3:7])
             for b, entity in enumerate(self._bodies):
-                rec.send_columns(
-                    entity,
-                    indexes=time,
-                    columns=rr.Transform3D.columns(
-                        translation=np.ascontiguousarray(block.tf_pose[:, b, 0:3]),
-                        quaternion=np.ascontiguousarray(quat[:, b]),
-                    ),
-                )
+                pose = self._transforms.columns(block.tf_pose[:, b, 0:3], quat[:, b])
+                rec.send_columns(entity, indexes=time, columns=pose)
             cpu["poses"] += thread_time() - c0
