@@ -20,7 +20,14 @@ and the tables show medians, all per physics step:
   "Recorder only" (the OS timer slack): the time it waits for the GIL the sinks' Python
   threads hold, or for a core. A sink thread holds the GIL at most for its own CPU time.
 
+- ``--whole-run SECONDS``: then whole `runner.run` calls of pp_hold (compiled backend, the
+  scenario's integrator) for that simulated duration, with no sinks, MCAP, MCAP + Rerun
+  (save), setup and `close` included (a Rerun chunk still pending at the end is sent by
+  `close`, which the runner's ``wall_time_s`` leaves out): wall time and process CPU time per
+  step, interleaved rounds, medians.
+
     python benchmarks/bench_recording.py [--steps 10000] [--repeats 5] [--step-us 25]
+        [--whole-run 10]
 """
 
 from __future__ import annotations
@@ -41,7 +48,7 @@ from dualarm_sim.recording import McapSink, Recorder, RerunSink, RunHeader, Sink
 from dualarm_sim.recording.header import Block
 from dualarm_sim.runner import run
 from dualarm_sim.scenario import load_scenario
-from dualarm_sim.sinks import run_header
+from dualarm_sim.sinks import make_recorder, run_header
 
 FEED_ROWS = 500  # rows per append_block, as the runner hands them over
 DT_NS = 1_000_000  # 1 ms
@@ -133,6 +140,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--step-us", type=float, default=25.0, help="emulated physics [us/step]")
+    parser.add_argument("--whole-run", type=float, default=0.0, help="[s] simulated; 0: skip")
     args = parser.parse_args()
     header, rows, poses, rate = recorded_run()
     period_ns = round(1e9 / rate)
@@ -207,6 +215,38 @@ def main() -> None:
         stages = [k for k in m if ":" in k or k.endswith(" thread")]
         if stages:
             print(f"{name}: " + ", ".join(f"{k} {m[k]:.2f}" for k in stages))
+    if args.whole_run > 0:
+        whole_runs(args.whole_run, args.repeats)
+
+
+def whole_runs(duration: float, repeats: int) -> None:
+    """Wall and CPU time of whole `runner.run` calls of pp_hold, sinks off / on."""
+    scenario = load_scenario("pp_hold", [f"run.duration={duration}"])
+    steps = round(duration / scenario.model.timestep)
+    configs: dict[str, Callable[[Any, Path], Recorder | None] | None] = {
+        "no sinks": None,
+        "MCAP": lambda s, d: make_recorder(s, d, rerun="off", mcap=True),
+        "MCAP + Rerun (save)": lambda s, d: make_recorder(s, d, rerun="save", mcap=True),
+    }
+    wall: dict[str, list[float]] = defaultdict(list)
+    cpu: dict[str, list[float]] = defaultdict(list)
+    for _ in range(repeats):
+        for name, sinks in configs.items():
+            with tempfile.TemporaryDirectory() as tmp:
+                w0, c0 = time.perf_counter(), time.process_time()
+                run(scenario, out_dir=Path(tmp) / "run", sinks=sinks)
+                wall[name].append((time.perf_counter() - w0) / steps * 1e6)
+                cpu[name].append((time.process_time() - c0) / steps * 1e6)
+    print(
+        f"\nwhole runner.run of pp_hold, {duration:g} s ({steps} steps, "
+        f"{scenario.model.integrator}, {scenario.controller.backend}), setup and close "
+        f"included, median of {repeats}; us per step"
+    )
+    print(f"{'':22s}{'wall':>9s}{'CPU':>9s}{'+CPU':>9s}")
+    base = statistics.median(cpu["no sinks"])
+    for name in configs:
+        c = statistics.median(cpu[name])
+        print(f"{name:22s}{statistics.median(wall[name]):9.2f}{c:9.2f}{c - base:9.2f}")
 
 
 if __name__ == "__main__":
