@@ -420,6 +420,58 @@ def test_mcap_decodes_with_standard_reader_and_protobuf(live: dict) -> None:
     assert meta["dualarm_run"]["k"] == "v" and meta["dualarm_close"]["status"] == "ok"
 
 
+def test_mcap_indexes_checksums_and_statistics_are_exact(live: dict) -> None:
+    """The writer's own bookkeeping, checked against the file: every MessageIndex entry points
+    at a Message record of its channel and log time inside its chunk, every message is indexed
+    once, chunk CRCs and sizes match the decompressed records (the seeking reader validates
+    the CRCs), and the summary's statistics count what is in the file."""
+    import struct
+    import zlib
+
+    import lz4.frame
+    from mcap.reader import SeekingReader
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    chunks: list[tuple[Chunk, list[MessageIndex]]] = []
+    with live["mcap"].open("rb") as f:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                chunks.append((record, []))
+            elif isinstance(record, MessageIndex):
+                chunks[-1][1].append(record)
+    counts: dict[int, int] = {}
+    for chunk, indexes in chunks:
+        data = lz4.frame.decompress(chunk.data)
+        assert len(data) == chunk.uncompressed_size and zlib.crc32(data) == chunk.uncompressed_crc
+        starts = set()
+        offset = 0
+        while offset < len(data):  # every Message record of the chunk
+            opcode, length = struct.unpack_from("<BQ", data, offset)
+            assert opcode == 0x05
+            starts.add(offset)
+            offset += 9 + length
+        assert offset == len(data)
+        indexed = set()
+        for index in indexes:
+            for log_time, at in index.records:
+                channel, _, t_log, t_pub = struct.unpack_from("<HIQQ", data, at + 9)
+                assert (channel, t_log, t_pub) == (index.channel_id, log_time, log_time)
+                indexed.add(at)
+            counts[index.channel_id] = counts.get(index.channel_id, 0) + len(index.records)
+            times = [t for t, _ in index.records]
+            assert times == sorted(times)
+            assert chunk.message_start_time <= min(times) <= max(times) <= chunk.message_end_time
+        assert indexed == starts  # each message indexed exactly once (offsets are distinct)
+    with live["mcap"].open("rb") as f:
+        reader = SeekingReader(f, validate_crcs=True)
+        stats = reader.get_summary().statistics
+        n = sum(1 for _ in reader.iter_messages())
+    assert stats.message_count == n == sum(counts.values())
+    assert dict(stats.channel_message_counts) == counts and stats.chunk_count == len(chunks)
+    assert (stats.message_start_time, stats.message_end_time) == (0, 2499 * 1_000_000)
+
+
 def test_model_attachments_rebuild_the_model(live: dict, header: RunHeader) -> None:
     run = read_run(live["mcap"])
     assert run.header.model_xml == header.model_xml

@@ -15,9 +15,10 @@ Contents (all timestamps are integer nanoseconds of simulation time, log_time = 
   n_rows - 1, the physics steps: the runner records the states t_0 .. t_N of N steps, so this
   agrees with summary.json's ``steps``).
 
-Written with foxglove-sdk's MCAP writer on a private `foxglove.Context` (measured ~0.6 us per
-message against 4 us for the pure-Python `mcap` writer), lz4 chunks, flushed after every block
-so that a killed run loses at most the blocks not yet written.
+Written with `mcap_writer.McapWriter`: each block is one lz4 chunk whose Message records are
+laid out in numpy (no Python call per message; foxglove-sdk's per-message ``log`` held the GIL
+~1 us per message), flushed after every block so that a killed run loses at most the blocks
+not yet written. foxglove-sdk provides the ``foxglove.*`` schemas and the scene message.
 
 Blocks are encoded and written off the stepping thread: `write_block` puts the block on a
 bounded queue (the caller waits only when `max_pending_blocks` are pending, so memory stays
@@ -32,7 +33,6 @@ import json
 import queue
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +42,7 @@ from foxglove import messages as fm
 
 from .geometry import GeomShape, load_model, rotate, scene_geoms
 from .header import Block, RunHeader
+from .mcap_writer import McapWriter, StepRecords, message_record
 from .protobuf_codec import FrameTransformsEncoder, RowCodec
 from .protobuf_schema import file_descriptor_set_from_layout, schema_name_from_topic
 
@@ -182,12 +183,12 @@ class McapSink:
         self._queue: queue.Queue[Block | None] = queue.Queue(maxsize=max_pending_blocks)
         self._worker: threading.Thread | None = None
         self._error: BaseException | None = None
-        self._writer: foxglove.mcap.MCAPWriter | None = None
-        self._channels: list[tuple[str, RowCodec, Callable[[bytes, int], None]]] = []
-        self._all_channels: list[foxglove.Channel] = []
+        self._writer: McapWriter | None = None
+        self._codecs: list[tuple[str, RowCodec]] = []  # per-step topics, in record order
+        self._sequence: dict[int, int] = {}  # channel id -> messages written so far
         self.stage_cpu_s = {"encode": 0.0, "write": 0.0, "flush": 0.0}
-        """CPU time [s] of the thread that wrote the blocks, per stage: protobuf encoding,
-        the writer's per-message calls (records, lz4 chunks), the per-block flush."""
+        """CPU time [s] of the thread that wrote the blocks, per stage: protobuf encoding and
+        laying out the chunk's records; the chunk's lz4, CRC and write; the per-block flush."""
 
     def open(self, header: RunHeader) -> None:
         """Create the file; write metadata, attachments, channels and the scene."""
@@ -197,18 +198,13 @@ class McapSink:
             raise FileExistsError(f"{self.path} exists (pass overwrite=True to replace it)")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._header = header
-        self._context = foxglove.Context()
-        options = foxglove.mcap.MCAPWriteOptions(compression=foxglove.mcap.MCAPCompression.Lz4)
-        self._writer = foxglove.open_mcap(
-            self.path,
-            allow_overwrite=self.overwrite,
-            context=self._context,
-            writer_options=options,
+        self._writer = McapWriter(
+            self.path, overwrite=self.overwrite, library=f"dualarm_sim {FORMAT}"
         )
         try:
             self._write_preamble(header)
         except BaseException:
-            self._writer.close()
+            self._writer.abandon()
             self._writer = None
             raise
         if self.threaded:
@@ -219,11 +215,11 @@ class McapSink:
         """Metadata, attachments, channels, the scene; flushed so a killed run keeps them."""
         w = self._writer
         assert w is not None
-        w.write_metadata(META_LAYOUT, layout_metadata(header))
+        w.add_metadata(META_LAYOUT, layout_metadata(header))
         if header.metadata:  # (an empty record is not written; the reader then uses {})
-            w.write_metadata(META_RUN, header.metadata)
+            w.add_metadata(META_RUN, header.metadata)
         now = time.time_ns()
-        w.attach(
+        w.add_attachment(
             log_time=0,
             create_time=now,
             name=ATTACH_XML,
@@ -231,43 +227,38 @@ class McapSink:
             data=header.model_xml.encode(),
         )
         if header.model_mjb:
-            w.attach(
+            w.add_attachment(
                 log_time=0,
                 create_time=now,
                 name=ATTACH_MJB,
                 media_type="application/octet-stream",
                 data=header.model_mjb,
             )
+        step_channels = []
         for topic, layout in header.topics.items():
-            schema = foxglove.Schema(
-                name=schema_name_from_topic(topic),
-                encoding="protobuf",
-                data=file_descriptor_set_from_layout(topic, layout),
-            )
-            channel = foxglove.Channel(
-                topic, schema=schema, message_encoding="protobuf", context=self._context
-            )
-            # BaseChannel.log(msg, log_time): the wrapper's keyword handling costs ~0.3 us/msg
-            self._channels.append((topic, RowCodec(layout), channel.base.log))
-            self._all_channels.append(channel)
+            schema = w.add_schema(
+                schema_name_from_topic(topic), "protobuf",
+                file_descriptor_set_from_layout(topic, layout),
+            )  # fmt: skip
+            codec = RowCodec(layout)
+            step_channels.append((w.add_channel(topic, "protobuf", schema), codec.message_length))
+            self._codecs.append((topic, codec))
+        self._steps = StepRecords(step_channels)
         self._tf_encoder = FrameTransformsEncoder(header.body_names)
-        tf = foxglove.Channel(
-            TF_TOPIC,
-            schema=fm.FrameTransforms.get_schema(),
-            message_encoding="protobuf",
-            context=self._context,
-        )
-        self._tf_log = tf.base.log
-        scene = foxglove.Channel(
-            SCENE_TOPIC,
-            schema=fm.SceneUpdate.get_schema(),
-            message_encoding="protobuf",
-            context=self._context,
-        )
-        self._all_channels += [tf, scene]
+        self._tf_channel = self._foxglove_channel(TF_TOPIC, fm.FrameTransforms.get_schema())
+        scene = self._foxglove_channel(SCENE_TOPIC, fm.SceneUpdate.get_schema())
+        self._sequence = {cid: 0 for cid, _ in step_channels} | {self._tf_channel: 0, scene: 0}
         shapes = scene_geoms(load_model(header), header.body_names)
-        scene.base.log(scene_update_from_geoms(shapes).encode(), 0)
+        message = scene_update_from_geoms(shapes).encode()
+        w.write_chunk([message_record(scene, 0, 0, message)],
+                      {scene: (np.zeros(1, np.int64), np.zeros(1, np.int64))})  # fmt: skip
         w.flush()
+
+    def _foxglove_channel(self, topic: str, schema: foxglove.Schema) -> int:
+        """A channel of a ``foxglove.*`` message schema; returns its id."""
+        assert self._writer is not None
+        schema_id = self._writer.add_schema(schema.name, schema.encoding, schema.data)
+        return self._writer.add_channel(topic, "protobuf", schema_id)
 
     def write_block(self, block: Block) -> None:
         """Queue the block for the writer thread (or write it now if not `threaded`)."""
@@ -297,30 +288,50 @@ class McapSink:
                 self._error = exc
 
     def _write(self, block: Block) -> None:
-        """Encode the block (vectorised), write it in time order, flush; the writer thread's
+        """Encode the block into one chunk (vectorised), write it, flush; the writer thread's
         CPU time of each stage is added to `stage_cpu_s`."""
         assert self._writer is not None
         c0 = time.thread_time()
-        t = block.t_ns.tolist()
-        encoded = [
-            (log, codec.encode_block(block.topics[topic])) for topic, codec, log in self._channels
+        steps, seq = self._steps, self._sequence
+        t, n = block.t_ns, block.n_steps
+        records = steps.empty(t, [seq[cid] for cid, _ in steps.channels])
+        for j, (topic, codec) in enumerate(self._codecs):
+            codec.encode_into(block.topics[topic], steps.data(records, j))
+        # poses: a sample goes before the first step at or after it (time order in the file)
+        tf_t = block.tf_t_ns
+        tf_msgs = self._tf_encoder.encode_block(tf_t, block.tf_pose) if len(tf_t) else []
+        tf_cid = self._tf_channel
+        tf_records = [
+            message_record(tf_cid, seq[tf_cid] + k, int(t_k), m)
+            for k, (t_k, m) in enumerate(zip(tf_t.tolist(), tf_msgs, strict=True))
         ]
-        tf_t = block.tf_t_ns.tolist()
-        tf_msgs = self._tf_encoder.encode_block(block.tf_t_ns, block.tf_pose) if tf_t else []
+        before = np.searchsorted(t, tf_t, side="left")  # steps before each pose sample
+        tf_len = np.array([len(r) for r in tf_records], np.int64)
+        tf_bytes = np.concatenate([[0], np.cumsum(tf_len)])  # of the first j pose records
+        size = steps.step_bytes
+        # offset of step i's records: its predecessors' records and the poses before it
+        step_start = np.arange(n) * size + tf_bytes[np.searchsorted(before, np.arange(n), "right")]
+        flat = records.view(np.uint8).reshape(-1)
+        pieces: list[bytes | memoryview] = []
+        prev = 0
+        for k, i in enumerate(before.tolist()):
+            pieces += [flat[prev * size : i * size].data, tf_records[k]]
+            prev = i
+        pieces.append(flat[prev * size :].data)
+        index = {
+            cid: (t, step_start + off)
+            for (cid, _), off in zip(steps.channels, steps.record_offsets, strict=True)
+            if n
+        }
+        if len(tf_t):
+            index[tf_cid] = (tf_t, before * size + tf_bytes[:-1])
+        for cid, (times, _) in index.items():
+            seq[cid] += len(times)
         c1 = time.thread_time()
-        j, k = 0, len(tf_t)
-        tf_log = self._tf_log
-        for i, t_i in enumerate(t):
-            while j < k and tf_t[j] <= t_i:
-                tf_log(tf_msgs[j], tf_t[j])
-                j += 1
-            for log, msgs in encoded:
-                log(msgs[i], t_i)
-        for jj in range(j, k):
-            tf_log(tf_msgs[jj], tf_t[jj])
+        self._writer.write_chunk(pieces, index)
         c2 = time.thread_time()
         self._writer.flush()
-        self.n_steps += len(t)  # after the flush: these steps survive a kill
+        self.n_steps += n  # after the flush: these steps survive a kill
         c3 = time.thread_time()
         cpu = self.stage_cpu_s
         cpu["encode"] += c1 - c0
@@ -338,12 +349,9 @@ class McapSink:
         if self._error is not None:
             status = f"error: writer thread: {self._error!r}" if status == "ok" else status
         rows = self.n_steps
-        self._writer.write_metadata(
+        self._writer.add_metadata(
             META_CLOSE, {"status": status, "n_rows": str(rows), "n_steps": str(max(rows - 1, 0))}
         )
         self._writer.close()
         self._writer = None
-        for channel in self._all_channels:
-            channel.close()
-        self._all_channels.clear()
         self._raise_worker_error()

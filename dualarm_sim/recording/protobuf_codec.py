@@ -86,15 +86,23 @@ class RowCodec:
 
     def encode_block(self, rows: np.ndarray) -> list[bytes]:
         """Encode shape (n, width) float64 rows into n serialized messages."""
+        out = np.empty((len(rows), self.message_length), np.uint8)
+        self.encode_into(rows, out)
+        return _split(out.tobytes(), len(rows), self.message_length)
+
+    def encode_into(self, rows: np.ndarray, out: np.ndarray) -> None:
+        """Encode shape (n, width) float64 rows into `out`, a (n, message_length) uint8 array
+        (or view, e.g. the message field of `mcap_writer.StepRecords`): row i's message is
+        ``out[i]``."""
         if rows.ndim != 2 or rows.shape[1] != self.width:
             raise ValueError(f"rows shape {rows.shape}, expected (n, {self.width})")
         n = rows.shape[0]
+        if out.shape != (n, self.message_length):
+            raise ValueError(f"out shape {out.shape}, expected {(n, self.message_length)}")
         raw = np.ascontiguousarray(rows, dtype="<f8").view(np.uint8).reshape(n, 8 * self.width)
-        out = np.empty((n, self.message_length), np.uint8)
         out[:] = self._template
         for msg_off, row_off, nbytes in self._segments:
             out[:, msg_off : msg_off + nbytes] = raw[:, row_off : row_off + nbytes]
-        return _split(out.tobytes(), n, self.message_length)
 
     def decode_block(self, messages: Sequence[bytes]) -> np.ndarray | None:
         """Decode messages written by `encode_block` into shape (n, width) float64.
