@@ -11,9 +11,12 @@ and the tables show medians, all per physics step:
   ``caller``: the feeding thread's wall time (what `append_block` + `close` keep it busy);
   ``CPU``: the process CPU time (every thread: the caller, the sinks' Python threads,
   Rerun's and foxglove's own native threads); ``+CPU``: over "Recorder only";
-  per sink, its Python thread's CPU by stage (`McapSink.stage_cpu_s`,
-  `RerunSink.stage_cpu_s`) and "SDK threads": the process CPU the sink adds that no Python
-  thread of ours spent (Rerun's encoder and file writer; foxglove writes on the caller).
+  per sink, its Python thread's CPU by stage (`McapSink.stage_cpu_s`: encode = protobuf and
+  the chunk's records in numpy, GIL held; write = lz4, CRC-32 and the file write, which
+  release the GIL on these buffer sizes; flush. `RerunSink.stage_cpu_s`: columns = the Arrow
+  arrays, GIL held; send_columns = the SDK's work on the worker; markers; poses) and "SDK
+  threads": the process CPU the sink adds that no Python thread of ours spent (Rerun's
+  chunk encoder and file writer).
 - pass 2, the stepping thread emulated (``--step-us`` of GIL-free sleep per step, as the
   compiled runner steps a block in C with the GIL released, then `append_block`):
   ``GIL wait``: how much later than the sleep the stepping thread runs Python again, over
