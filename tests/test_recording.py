@@ -472,6 +472,51 @@ def test_mcap_indexes_checksums_and_statistics_are_exact(live: dict) -> None:
     assert (stats.message_start_time, stats.message_end_time) == (0, 2499 * 1_000_000)
 
 
+def test_mcap_block_of_poses_only_and_pose_after_the_last_step(
+    header: RunHeader, tmp_path: Path
+) -> None:
+    """A block whose poses outrun its steps (a pose after the last step) and a block of poses
+    alone (what a Recorder emits at close after the rows) are written, indexed and read back."""
+    from mcap.reader import SeekingReader
+
+    path = tmp_path / "poses.mcap"
+    sink = McapSink(path)
+    sink.open(header)
+    rows = synthetic(header, 3)
+    poses = synthetic_poses(5, len(header.body_names))
+    ms = 1_000_000
+    sink.write_block(
+        Block(
+            t_ns=np.arange(3) * ms, topics=rows,
+            tf_t_ns=np.array([0, 2 * ms, 3 * ms]), tf_pose=poses[:3],
+        )
+    )  # fmt: skip
+    n_bodies = len(header.body_names)
+    sink.write_block(
+        Block(
+            t_ns=np.empty(0, np.int64),
+            topics={t: np.empty((0, header.topic_width(t))) for t in header.topics},
+            tf_t_ns=np.array([4 * ms, 5 * ms]), tf_pose=poses[3:].reshape(2, n_bodies, 7),
+        )
+    )  # fmt: skip
+    sink.close("ok")
+    run = read_run(path)
+    assert not run.recovered and run.n_steps == 3
+    np.testing.assert_array_equal(run.tf_t_ns, np.array([0, 2, 3, 4, 5]) * ms)
+    np.testing.assert_array_equal(run.tf_pose, poses)
+    for topic in rows:
+        assert np.array_equal(bits(run.topics[topic]), bits(rows[topic]))
+    with path.open("rb") as f:
+        reader = SeekingReader(f, validate_crcs=True)
+        order = [(c.topic, m.log_time) for _, c, m in reader.iter_messages(log_time_order=False)]
+    # file order: each pose before the first step at or after it, the scene first
+    assert order == [
+        ("/scene", 0), ("/tf", 0), ("/monitor", 0), ("/control", 0),
+        ("/monitor", ms), ("/control", ms), ("/tf", 2 * ms), ("/monitor", 2 * ms),
+        ("/control", 2 * ms), ("/tf", 3 * ms), ("/tf", 4 * ms), ("/tf", 5 * ms),
+    ]  # fmt: skip
+
+
 def test_model_attachments_rebuild_the_model(live: dict, header: RunHeader) -> None:
     run = read_run(live["mcap"])
     assert run.header.model_xml == header.model_xml
