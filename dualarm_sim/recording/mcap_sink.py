@@ -294,7 +294,7 @@ class McapSink:
         c0 = time.thread_time()
         steps, seq = self._steps, self._sequence
         t, n = block.t_ns, block.n_steps
-        records = steps.empty(t, [seq[cid] for cid, _ in steps.channels])
+        records = steps.records(t, [seq[cid] for cid, _ in steps.channels])  # reused buffer
         for j, (topic, codec) in enumerate(self._codecs):
             codec.encode_into(block.topics[topic], steps.data(records, j))
         # poses: a sample goes before the first step at or after it (time order in the file)

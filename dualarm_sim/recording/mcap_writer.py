@@ -75,22 +75,34 @@ class StepRecords:
             for j in range(len(self.channels))
         )
         """Offset of each channel's record within a step's records [bytes]."""
+        self._buffers: dict[int, np.ndarray] = {}  # n -> records of n steps, reused
 
-    def empty(self, t_ns: np.ndarray, sequence: Sequence[int]) -> np.ndarray:
+    def records(self, t_ns: np.ndarray, sequence: Sequence[int]) -> np.ndarray:
         """Records of ``len(t_ns)`` steps with every field but the message bytes filled in;
-        ``data(j)`` gives the (n, length) uint8 array to write channel j's messages into.
+        ``data(records, j)`` is the (n, length) uint8 array to write channel j's messages into.
+
+        The array is reused by the next call of the same length (a run has ~2: full blocks and
+        the last one): fresh ~1 MB buffers cost more in page faults and cache misses than
+        filling them, and the constant fields stay filled.
 
         Args:
             t_ns: (n,) int64 log (= publish) times [ns], >= 0.
             sequence: per channel, the sequence number of the first step's message.
         """
         n = len(t_ns)
-        out = np.empty(n, self.dtype)
-        for j, (channel_id, length) in enumerate(self.channels):
-            out[f"op{j}"] = Opcode.MESSAGE
-            out[f"len{j}"] = _MESSAGE_HEAD + length
-            out[f"ch{j}"] = channel_id
-            out[f"seq{j}"] = (sequence[j] + np.arange(n)) & 0xFFFFFFFF
+        out = self._buffers.get(n)
+        if out is None:
+            out = np.zeros(n, self.dtype)
+            for j, (channel_id, length) in enumerate(self.channels):
+                out[f"op{j}"] = Opcode.MESSAGE
+                out[f"len{j}"] = _MESSAGE_HEAD + length
+                out[f"ch{j}"] = channel_id
+            if len(self._buffers) >= 2:
+                self._buffers.clear()
+            self._buffers[n] = out
+        steps = np.arange(n)
+        for j in range(len(self.channels)):
+            out[f"seq{j}"] = (sequence[j] + steps) & 0xFFFFFFFF
             out[f"log{j}"] = t_ns
             out[f"pub{j}"] = t_ns
         return out
