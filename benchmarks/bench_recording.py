@@ -14,9 +14,10 @@ and the tables show medians, all per physics step:
   per sink, its Python thread's CPU by stage (`McapSink.stage_cpu_s`: encode = protobuf and
   the chunk's records in numpy, GIL held; write = lz4, CRC-32 and the file write, which
   release the GIL on these buffer sizes; flush. `RerunSink.stage_cpu_s`: columns = the Arrow
-  arrays, GIL held; send_columns = the SDK's work on the worker; markers; poses) and "SDK
-  threads": the process CPU the sink adds that no Python thread of ours spent (Rerun's
-  chunk encoder and file writer).
+  arrays; send_columns = the SDK's work on the worker; markers; poses: all with the GIL held,
+  ``send_columns`` included (rerun-sdk 0.41 keeps the GIL for the whole call: a Python
+  thread made no progress during a 70-ms call) and "SDK threads": the process CPU the sink
+  adds that no Python thread of ours spent (Rerun's chunk encoder and file writer, GIL-free).
 - pass 2, the stepping thread emulated (``--step-us`` of GIL-free sleep per step, as the
   compiled runner steps a block in C with the GIL released, then `append_block`):
   ``GIL wait``: how much later than the sleep the stepping thread runs Python again, over
