@@ -16,8 +16,8 @@ Contents (all timestamps are integer nanoseconds of simulation time, log_time = 
   agrees with summary.json's ``steps``).
 
 Written with `mcap_writer.McapWriter`: each block is one lz4 chunk whose Message records are
-laid out in numpy (no Python call per message; foxglove-sdk's per-message ``log`` held the GIL
-~1 us per message), flushed after every block so that a killed run loses at most the blocks
+laid out in numpy (no Python call per message, where foxglove-sdk's ``log`` took ~1.2 us and a
+GIL hand-over per message), flushed after every block so that a killed run loses at most the blocks
 not yet written. foxglove-sdk provides the ``foxglove.*`` schemas and the scene message.
 
 Blocks are encoded and written off the stepping thread: `write_block` puts the block on a

@@ -5,9 +5,9 @@ Message records of a block are one structured numpy array (per step: one record 
 opcode, length, channel id, sequence, log and publish time, the message bytes) and the
 MessageIndex records are computed from its offsets: no Python call per message. A chunk is
 then compressed (lz4 frame), checksummed (CRC-32) and written in a few calls that release the
-GIL on large buffers. A writer calling foxglove-sdk's ``Channel.log`` per message held the GIL
-~1 us per message and released and re-took it on every call, which under contention with
-another Python thread cost ~3x that (bench_recording.py).
+GIL on large buffers. foxglove-sdk 0.30's ``Channel.log``, one call per message, cost ~1.2 us
+per message alone and ~3.0 us (0.6 us of its thread's CPU) with one busy Python thread beside
+it, which it slowed to 27% of its speed: a GIL hand-over per message.
 
 The rare records (header, schemas, channels, attachments, metadata, statistics, the indexes
 and the summary) are the `mcap` package's own record classes. Layout (MCAP spec): magic,
