@@ -420,6 +420,103 @@ def test_mcap_decodes_with_standard_reader_and_protobuf(live: dict) -> None:
     assert meta["dualarm_run"]["k"] == "v" and meta["dualarm_close"]["status"] == "ok"
 
 
+def test_mcap_indexes_checksums_and_statistics_are_exact(live: dict) -> None:
+    """The writer's own bookkeeping, checked against the file: every MessageIndex entry points
+    at a Message record of its channel and log time inside its chunk, every message is indexed
+    once, chunk CRCs and sizes match the decompressed records (the seeking reader validates
+    the CRCs), and the summary's statistics count what is in the file."""
+    import struct
+    import zlib
+
+    import lz4.frame
+    from mcap.reader import SeekingReader
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    chunks: list[tuple[Chunk, list[MessageIndex]]] = []
+    with live["mcap"].open("rb") as f:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                chunks.append((record, []))
+            elif isinstance(record, MessageIndex):
+                chunks[-1][1].append(record)
+    counts: dict[int, int] = {}
+    for chunk, indexes in chunks:
+        data = lz4.frame.decompress(chunk.data)
+        assert len(data) == chunk.uncompressed_size and zlib.crc32(data) == chunk.uncompressed_crc
+        starts = set()
+        offset = 0
+        while offset < len(data):  # every Message record of the chunk
+            opcode, length = struct.unpack_from("<BQ", data, offset)
+            assert opcode == 0x05
+            starts.add(offset)
+            offset += 9 + length
+        assert offset == len(data)
+        indexed = set()
+        for index in indexes:
+            for log_time, at in index.records:
+                channel, _, t_log, t_pub = struct.unpack_from("<HIQQ", data, at + 9)
+                assert (channel, t_log, t_pub) == (index.channel_id, log_time, log_time)
+                indexed.add(at)
+            counts[index.channel_id] = counts.get(index.channel_id, 0) + len(index.records)
+            times = [t for t, _ in index.records]
+            assert times == sorted(times)
+            assert chunk.message_start_time <= min(times) <= max(times) <= chunk.message_end_time
+        assert indexed == starts  # each message indexed exactly once (offsets are distinct)
+    with live["mcap"].open("rb") as f:
+        reader = SeekingReader(f, validate_crcs=True)
+        stats = reader.get_summary().statistics
+        n = sum(1 for _ in reader.iter_messages())
+    assert stats.message_count == n == sum(counts.values())
+    assert dict(stats.channel_message_counts) == counts and stats.chunk_count == len(chunks)
+    assert (stats.message_start_time, stats.message_end_time) == (0, 2499 * 1_000_000)
+
+
+def test_mcap_block_of_poses_only_and_pose_after_the_last_step(
+    header: RunHeader, tmp_path: Path
+) -> None:
+    """A block whose poses outrun its steps (a pose after the last step) and a block of poses
+    alone (what a Recorder emits at close after the rows) are written, indexed and read back."""
+    from mcap.reader import SeekingReader
+
+    path = tmp_path / "poses.mcap"
+    sink = McapSink(path)
+    sink.open(header)
+    rows = synthetic(header, 3)
+    poses = synthetic_poses(5, len(header.body_names))
+    ms = 1_000_000
+    sink.write_block(
+        Block(
+            t_ns=np.arange(3) * ms, topics=rows,
+            tf_t_ns=np.array([0, 2 * ms, 3 * ms]), tf_pose=poses[:3],
+        )
+    )  # fmt: skip
+    n_bodies = len(header.body_names)
+    sink.write_block(
+        Block(
+            t_ns=np.empty(0, np.int64),
+            topics={t: np.empty((0, header.topic_width(t))) for t in header.topics},
+            tf_t_ns=np.array([4 * ms, 5 * ms]), tf_pose=poses[3:].reshape(2, n_bodies, 7),
+        )
+    )  # fmt: skip
+    sink.close("ok")
+    run = read_run(path)
+    assert not run.recovered and run.n_steps == 3
+    np.testing.assert_array_equal(run.tf_t_ns, np.array([0, 2, 3, 4, 5]) * ms)
+    np.testing.assert_array_equal(run.tf_pose, poses)
+    for topic in rows:
+        assert np.array_equal(bits(run.topics[topic]), bits(rows[topic]))
+    with path.open("rb") as f:
+        reader = SeekingReader(f, validate_crcs=True)
+        order = [(c.topic, m.log_time) for _, c, m in reader.iter_messages(log_time_order=False)]
+    # file order: each pose before the first step at or after it, the scene first
+    assert order == [
+        ("/scene", 0), ("/tf", 0), ("/monitor", 0), ("/control", 0),
+        ("/monitor", ms), ("/control", ms), ("/tf", 2 * ms), ("/monitor", 2 * ms),
+        ("/control", 2 * ms), ("/tf", 3 * ms), ("/tf", 4 * ms), ("/tf", 5 * ms),
+    ]  # fmt: skip
+
+
 def test_model_attachments_rebuild_the_model(live: dict, header: RunHeader) -> None:
     run = read_run(live["mcap"])
     assert run.header.model_xml == header.model_xml
@@ -634,6 +731,30 @@ def test_rerun_replay_is_identical_to_live(smooth: dict, tmp_path: Path) -> None
         text=True,
     )
     assert compare.returncode == 0, compare.stdout[-2000:] + compare.stderr[-2000:]
+
+
+def test_rerun_columns_are_the_ones_rerun_builds() -> None:
+    """The sink's prebuilt columns carry the descriptors and Arrow arrays (types, offsets,
+    values: float64 scalars, float32 transforms) of Rerun's own ``.columns()`` builders."""
+    import rerun as rr
+
+    from dualarm_sim.recording.rerun_columns import ScalarColumns, TransformColumns
+
+    rng = np.random.default_rng(3)
+    scalars = ScalarColumns()
+    for k in (1, 3, 6):
+        values = rng.standard_normal((37, 24))[:, 5 : 5 + k]  # a strided slice, as in a block
+        ours = scalars.column(values)
+        (theirs,) = rr.Scalars.columns(scalars=values if k > 1 else values[:, 0])
+        assert str(ours.component_descriptor()) == str(theirs.component_descriptor())
+        assert ours.as_arrow_array().equals(theirs.as_arrow_array()), k
+    pose = rng.standard_normal((11, 16, 7))
+    ours_t = TransformColumns().columns(pose[:, 2, 0:3], pose[:, 2, 3:7])
+    theirs_t = rr.Transform3D.columns(translation=pose[:, 2, 0:3], quaternion=pose[:, 2, 3:7])
+    assert len(ours_t) == len(theirs_t) == 2
+    for a, b in zip(ours_t, theirs_t, strict=True):
+        assert str(a.component_descriptor()) == str(b.component_descriptor())
+        assert a.as_arrow_array().equals(b.as_arrow_array())
 
 
 def test_rerun_sink_needs_a_path_in_save_mode() -> None:

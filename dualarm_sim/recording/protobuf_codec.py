@@ -14,6 +14,7 @@ into their columns, then slicing it into ``n`` messages. Emitting explicit zeros
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -85,15 +86,23 @@ class RowCodec:
 
     def encode_block(self, rows: np.ndarray) -> list[bytes]:
         """Encode shape (n, width) float64 rows into n serialized messages."""
+        out = np.empty((len(rows), self.message_length), np.uint8)
+        self.encode_into(rows, out)
+        return _split(out.tobytes(), len(rows), self.message_length)
+
+    def encode_into(self, rows: np.ndarray, out: np.ndarray) -> None:
+        """Encode shape (n, width) float64 rows into `out`, a (n, message_length) uint8 array
+        (or view, e.g. the message field of `mcap_writer.StepRecords`): row i's message is
+        ``out[i]``."""
         if rows.ndim != 2 or rows.shape[1] != self.width:
             raise ValueError(f"rows shape {rows.shape}, expected (n, {self.width})")
         n = rows.shape[0]
+        if out.shape != (n, self.message_length):
+            raise ValueError(f"out shape {out.shape}, expected {(n, self.message_length)}")
         raw = np.ascontiguousarray(rows, dtype="<f8").view(np.uint8).reshape(n, 8 * self.width)
-        out = np.empty((n, self.message_length), np.uint8)
         out[:] = self._template
         for msg_off, row_off, nbytes in self._segments:
             out[:, msg_off : msg_off + nbytes] = raw[:, row_off : row_off + nbytes]
-        return _split(out.tobytes(), n, self.message_length)
 
     def decode_block(self, messages: Sequence[bytes]) -> np.ndarray | None:
         """Decode messages written by `encode_block` into shape (n, width) float64.
@@ -116,15 +125,17 @@ class RowCodec:
         return raw.view("<f8").reshape(n, self.width).astype(np.float64, copy=False)
 
 
+@functools.lru_cache(maxsize=4096)
+def _timestamp_field(number: int, value: int) -> bytes:
+    """One varint field of a Timestamp (empty for 0). Cached: at a fixed pose rate a run has
+    one seconds value per second and a handful of distinct nanos values."""
+    return _tag(number, _WIRE_VARINT) + varint(value) if value else b""
+
+
 def _timestamp_bytes(t_ns: int) -> bytes:
     """google.protobuf.Timestamp body for `t_ns` >= 0 (zero fields omitted, as protobuf does)."""
     seconds, nanos = divmod(int(t_ns), 1_000_000_000)
-    out = b""
-    if seconds:
-        out += _tag(1, _WIRE_VARINT) + varint(seconds)
-    if nanos:
-        out += _tag(2, _WIRE_VARINT) + varint(nanos)
-    return out
+    return _timestamp_field(1, seconds) + _timestamp_field(2, nanos)
 
 
 class FrameTransformsEncoder:
