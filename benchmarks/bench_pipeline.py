@@ -1,6 +1,6 @@
 """Per-step cost of the pipeline and the fixed costs of a run, side by side in one run.
 
-    python benchmarks/bench_pipeline.py [--steps 2000] [--repeats 7] [--integrator RK4]
+    python benchmarks/bench_pipeline.py [--steps 10000] [--repeats 7] [--integrator RK4]
 
 Rows, all on pp_hold's scene, each for the python and the compiled backend
 (controller.backend; the compiled model drives the arms' actuators from the law plugin):
@@ -9,9 +9,12 @@ Rows, all on pp_hold's scene, each for the python and the compiled backend
   law + monitor        + the energy monitor's evaluation of every post-step state (compiled:
                        its per-step quantities from the python scratch MjData, or "C monitor":
                        from the dualarm.monitor sensor plugin inside the step)
-  runner, no sinks     runner.run with logging off (its stepping loop only)
+  runner, no sinks     runner.run with logging off (its stepping loop)
   runner + MCAP        + the MCAP sink (encoded and written on its writer thread)
-  full pipeline        runner.run with MCAP + Rerun (save) sinks (its stepping loop only)
+  full pipeline        runner.run with MCAP + Rerun (save) sinks
+The runner rows time runner.run's stepping loop plus its sinks' drain and close (what the
+writer threads still had queued when the loop ended, Rerun's last chunk, the files' summary):
+the default 10000 steps (the issue's 10-s run) keep the close's fixed part small per step.
 The runner rows on the compiled backend use the C monitor and step whole blocks in C
 (native/step_block.py); "[compiled, per-step loop]" rows run the same with the runner's
 per-step Python loop (runner.run step_blocks=False, the reference), "[compiled, py monitor]"
@@ -70,7 +73,7 @@ FIXED_STAGES: tuple[tuple[Any, str, str], ...] = (
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--steps", type=int, default=10000)
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--integrator", default="RK4", choices=("Euler", "implicitfast", "RK4"))
     args = parser.parse_args()
@@ -129,16 +132,31 @@ def main() -> None:
 
     def runner_loop(backend: str, rerun: str | None, c_monitor: bool = True, blocks: bool = True):
         def prepare():
-            def go() -> float:  # runner.run's own wall time: its stepping loop only
+            def go() -> float:
+                """runner.run's stepping loop plus its sinks' drain and close: the sinks'
+                threads may still hold queued blocks (and Rerun its last chunk) when the
+                loop ends, and that work is the run's too."""
+                closing = [0.0]
+
+                def recorder(s: Any, d: Any) -> Any:
+                    rec = make_recorder(s, d, rerun=rerun)
+                    close = rec.close
+
+                    def timed_close(status: str = "ok") -> None:
+                        t0 = time.perf_counter()
+                        close(status)
+                        closing[0] += time.perf_counter() - t0
+
+                    rec.close = timed_close
+                    return rec
+
                 with tempfile.TemporaryDirectory() as tmp:
-                    recorder = (
-                        None if rerun is None else (lambda s, d: make_recorder(s, d, rerun=rerun))
-                    )
                     result = run(
-                        scenarios[backend], out_dir=Path(tmp), sinks=recorder,
+                        scenarios[backend], out_dir=Path(tmp),
+                        sinks=None if rerun is None else recorder,
                         compiled_monitor=c_monitor, step_blocks=blocks,
                     )  # fmt: skip
-                    return result.summary["wall_time_s"]
+                    return result.summary["wall_time_s"] + closing[0]
 
             return go
 
