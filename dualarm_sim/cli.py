@@ -151,13 +151,13 @@ def _summary_table(summary: dict[str, Any]) -> Any:
     return table
 
 
-def _make_sinks(args: argparse.Namespace) -> Callable[..., Any] | None:
+def _make_sinks(args: argparse.Namespace, report: Any = None) -> Callable[..., Any] | None:
     from dualarm_sim.sinks import make_recorder
 
     def sinks(setup: Any, run_dir: Path) -> Any:
         # --no-mcap overrides record.mcap only when given; --rerun likewise (None = scenario's)
         mcap = False if args.no_mcap else None
-        return make_recorder(setup, run_dir, rerun=args.rerun, mcap=mcap)
+        return make_recorder(setup, run_dir, rerun=args.rerun, mcap=mcap, report=report)
 
     return sinks
 
@@ -166,6 +166,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Run a scenario; write summary.json, scenario.toml, model.xml (and logs) to the run dir."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+    from dualarm_sim.recording.report_data import ReportData
     from dualarm_sim.runner import run
 
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO, args.set)
@@ -189,18 +190,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         def progress(step: int, total: int) -> None:
             bar.update(task, completed=step, total=total)
 
+        report = ReportData()  # fed the MCAP's blocks: report.png without reading it back
         result = run(
             scenario,
             out_dir=Path(args.out) if args.out else None,
-            sinks=_make_sinks(args),
+            sinks=_make_sinks(args, report),
             progress=progress,
         )
     assert result.run_dir is not None  # the CLI always writes its run directory
-    mcap = result.run_dir / "run.mcap"
-    if mcap.is_file():
-        from dualarm_sim.recording.report import make_report
+    if report.header is not None and (result.run_dir / "run.mcap").is_file():
+        from dualarm_sim.recording.report import write_report
 
-        make_report(mcap, result.run_dir / "report.png")
+        write_report(report, result.run_dir / "report.png", summary=result.summary)
     out.print(_summary_table(result.summary))
     out.print(f"run directory: {result.run_dir}")
     return EXIT_INTERRUPTED if result.summary["status"] == "interrupted" else EXIT_OK

@@ -18,6 +18,7 @@ from dualarm_sim.monitor.energy_monitor import MONITOR_FIELDS
 from dualarm_sim.recording.header import RunHeader
 from dualarm_sim.recording.mcap_sink import McapSink
 from dualarm_sim.recording.recorder import Recorder
+from dualarm_sim.recording.report_data import ReportData
 from dualarm_sim.recording.rerun_sink import RerunSink
 from dualarm_sim.runner import CONTROL_FIELDS, versions
 from dualarm_sim.scenario import scenario_to_toml
@@ -54,11 +55,17 @@ def run_header(setup: RunSetup) -> RunHeader:
 
 
 def make_recorder(
-    setup: RunSetup, run_dir: Path, *, rerun: str | None = None, mcap: bool | None = None
+    setup: RunSetup,
+    run_dir: Path,
+    *,
+    rerun: str | None = None,
+    mcap: bool | None = None,
+    report: ReportData | None = None,
 ) -> Recorder | None:
     """A recorder writing to the run directory; None when every sink is off.
 
-    ``rerun`` / ``mcap`` default to the scenario's [record] table.
+    ``rerun`` / ``mcap`` default to the scenario's [record] table. ``report``, when given and
+    the MCAP is on, is fed the same blocks (bounded data for report.png, `dualarm run`).
     """
     record = setup.scenario.record
     rerun = record.rerun if rerun is None else rerun
@@ -66,6 +73,8 @@ def make_recorder(
     sinks: list = []
     if mcap:
         sinks.append(McapSink(run_dir / "run.mcap", threaded=True))  # encoded off the loop
+        if report is not None:
+            sinks.append(report)
     if rerun == "save":
         sinks.append(RerunSink(mode="save", path=run_dir / "run.rrd"))
     elif rerun == "spawn":

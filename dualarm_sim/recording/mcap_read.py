@@ -13,14 +13,14 @@ import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import numpy as np
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from .header import RunHeader, TopicLayout
+from .header import Block, RunHeader, TopicLayout
 from .mcap_sink import (
     ATTACH_MJB,
     ATTACH_XML,
@@ -266,3 +266,121 @@ def _header_from_records(
         topics=topics,
         body_names=tuple(json.loads(layout["body_names"])),
     )
+
+
+class BlockConsumer(Protocol):
+    """What `stream_run` feeds: the `Sink` protocol's first two calls."""
+
+    def open(self, header: RunHeader) -> None: ...
+
+    def write_block(self, block: Block) -> None: ...
+
+
+class _NotARun(ValueError):
+    """A file `stream_run` refuses (not a truncation to recover from)."""
+
+
+def stream_run(
+    path: str | Path, consumer: BlockConsumer, *, block_rows: int = 4096
+) -> tuple[bool, str | None]:
+    """Stream a run's MCAP into `consumer` in blocks of `block_rows` rows, in bounded memory
+    (the rows `read_run` returns, without holding them: one chunk and one block at a time).
+
+    The header is rebuilt from the metadata records and attachments (`McapSink` writes them
+    before any message) and handed to ``consumer.open`` before the first block. As in
+    `read_run`, an incomplete file (a killed run) is read up to its last complete record and
+    cut to the rows every topic has; body poses (/tf) are not fed (blocks carry none).
+
+    Returns:
+        (recovered: the file was incomplete, close status or None if the run never closed).
+
+    Raises:
+        ValueError: not a dualarm_sim run, or per-step messages out of time order.
+    """
+    path = Path(path)
+    total = path.stat().st_size
+    schemas: dict[int, Schema] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, bytes] = {}
+    topic_of: dict[int, str] = {}  # channel id -> per-step topic
+    schema_of: dict[str, int] = {}
+    pending: dict[str, tuple[list[int], list[bytes]]] = {}
+    header: list[RunHeader] = []  # the header, once opened
+    last_t = -(2**63)
+    complete = False
+
+    names: list[str] = []
+
+    def layout_topics() -> list[str]:
+        if not names:
+            if META_LAYOUT not in metadata:
+                raise _NotARun(f"{path}: no '{META_LAYOUT}' metadata record; not a dualarm_sim run")
+            names.extend(str(t) for t, _ in json.loads(metadata[META_LAYOUT]["topics"]))
+        return names
+
+    def flush(n: int) -> None:
+        nonlocal last_t
+        if not header:
+            header.append(_header_from_records(metadata, attachments))
+            consumer.open(header[0])
+        h = header[0]
+        if n == 0:
+            return
+        first = next(iter(h.topics))
+        t_ns = np.asarray(pending[first][0][:n], np.int64)
+        if n and (t_ns[0] <= last_t or np.any(np.diff(t_ns) <= 0)):
+            raise _NotARun(f"{path}: per-step messages are not in time order")
+        topics: dict[str, np.ndarray] = {}
+        for topic, layout in h.topics.items():
+            times, msgs = pending[topic]
+            if not np.array_equal(np.asarray(times[:n], np.int64), t_ns):
+                raise _NotARun(f"{path}: {topic} timestamps differ from the other topics")
+            topics[topic] = _decode_rows(msgs[:n], layout, schemas.get(schema_of[topic]))
+            del times[:n], msgs[:n]
+        last_t = int(t_ns[-1]) if n else last_t
+        pose = np.empty((0, len(h.body_names), 7))
+        consumer.write_block(Block(t_ns, topics, np.empty(0, np.int64), pose))
+
+    def ready() -> int:
+        """Rows every per-step topic has (0 until all their channels are known)."""
+        names = layout_topics()
+        if any(t not in pending for t in names):
+            return 0
+        return min(len(pending[t][0]) for t in names)
+
+    with path.open("rb") as f:
+        reader = StreamReader(_StrictReader(f, total), record_size_limit=None)  # type: ignore[arg-type]
+        try:
+            for record in reader.records:
+                if isinstance(record, Message):
+                    topic = topic_of.get(record.channel_id)
+                    if topic is None:
+                        continue  # /tf, /scene
+                    times, msgs = pending[topic]
+                    times.append(record.log_time)
+                    msgs.append(record.data)
+                    if len(times) >= block_rows and (n := ready()) >= block_rows:
+                        flush(n)
+                elif isinstance(record, Channel):
+                    if META_LAYOUT not in metadata or record.topic in layout_topics():
+                        topic_of[record.id] = record.topic
+                        schema_of[record.topic] = record.schema_id
+                        pending.setdefault(record.topic, ([], []))
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Attachment) and not header:
+                    attachments[record.name] = bytes(record.data)
+                elif isinstance(record, Footer):
+                    complete = True
+        except _NotARun:
+            raise
+        except (McapError, struct.error, ValueError, RuntimeError):
+            pass  # a truncated record: the file of a killed run, read up to here
+    for topic in layout_topics():
+        pending.setdefault(topic, ([], []))
+        schema_of.setdefault(topic, -1)
+    flush(ready())
+    close = metadata.get(META_CLOSE)
+    return not complete, close.get("status") if close else None

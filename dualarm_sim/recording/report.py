@@ -1,7 +1,13 @@
 """`make_report`: a static PNG of a run that a control engineer reads at a glance (Agg).
 
-Made from the run's MCAP and, when it lies beside it, its ``summary.json`` (the verdict and
-the audit statistics are the monitor's, never recomputed here). From the top:
+Drawn from `ReportData` (report_data.py): bounded data that `dualarm run` accumulates from the
+recorder's blocks while the run goes (`write_report`, no re-read of the MCAP), or that
+`make_report` streams from a run's MCAP (``dualarm report``; a killed run's file too). Every
+series is kept per time bucket (first, last, min, max: `Envelope`) in at most ~2000 buckets,
+so a 10-minute run costs the same memory and drawing time as a 10-s one; a run with fewer
+states than buckets keeps every sample, and wider buckets draw what the full-resolution line
+draws at the figure's width (extremes stay). The verdict and the audit statistics come from
+``summary.json`` (the monitor's, never recomputed here). From the top:
 
 * header: verdict (coloured), ``stability`` and ``audited_fraction`` when the summary has them
   ("n/a" otherwise), V0 -> V_end, max dV/dt, the audit's relative residual against its
@@ -14,18 +20,25 @@ the audit statistics are the monitor's, never recomputed here). From the top:
   thousands of W in one step and is marked instead).
 * the power-balance residual on audited samples only, relative: ``|residual| / rms(scale)``
   with scale = |dVdt_predicted| + |P_known| + |dKdt| over the audited steps (the reference
-  of the audit's ``audit_residual_rel_rms``), log axis, with the tolerance.
+  of the audit's ``audit_residual_rel_rms``), log axis, with the tolerance; when it spans
+  more than RESIDUAL_DECADES decades the view starts at a power of two (in W) at least that
+  far below its top, and says how many samples lie below (an exact count).
 * sensed force x/y/z (and, pale, what the law saw when that differs: sampling, sensor chain)
   and the internal force [N], with the desired force F_d and the analytic
   steady force F* = kf/(1+kf) F_d (THEORY section 4) for PF; sensed torque [N m]; pose errors.
 
-Vertical markers on every time panel: setpoint jumps (where ``P_setpoint`` != 0), PF force
-steps (from the resolved scenario), the first violation (from the summary).
+Vertical markers on every time panel: setpoint jumps (where ``P_setpoint`` != 0; the first in
+each bucket), PF force steps (from the resolved scenario), the first violation (from the
+summary).
+
+The layout is fixed (computed once from the panel count, no constrained layout): drawing is
+the part of the cost that does not grow with the run.
 """
 
 from __future__ import annotations
 
 import json
+import textwrap
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +49,8 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .mcap_read import RecordedRun, read_run
+from .mcap_read import RecordedRun
+from .report_data import RESIDUAL, ReportData
 
 VERDICT_COLOURS = {
     "certified": "#2e7d32",
@@ -66,10 +80,6 @@ class Marker:
     style: str
 
 
-def _has(run: RecordedRun, topic: str, name: str) -> bool:
-    return topic in run.header.topics and any(f == name for f, _ in run.header.topics[topic])
-
-
 def _fmt(value: Any, spec: str = ".3g", unit: str = "") -> str:
     if value is None:
         return "n/a"
@@ -90,7 +100,7 @@ def load_summary(mcap_path: Path) -> dict[str, Any] | None:
     return out if isinstance(out, dict) else None
 
 
-def physics_steps(run: RecordedRun, summary: dict[str, Any] | None) -> int:
+def physics_steps(run: ReportData, summary: dict[str, Any] | None) -> int:
     """Physics steps of the run: summary.json's ``steps``; without a summary, the recorded
     rows minus the initial state (rows are the states t_0 .. t_N of N steps)."""
     if summary is not None and isinstance(summary.get("steps"), int):
@@ -98,7 +108,8 @@ def physics_steps(run: RecordedRun, summary: dict[str, Any] | None) -> int:
     return max(run.n_steps - 1, 0)
 
 
-def _scenario(run: RecordedRun) -> dict[str, Any]:
+def _scenario(run: ReportData) -> dict[str, Any]:
+    assert run.header is not None
     try:
         return tomllib.loads(run.header.metadata.get("scenario_toml", ""))
     except tomllib.TOMLDecodeError:
@@ -126,13 +137,11 @@ def force_reference(
     return F_d, kf[0] / (1.0 + kf[0]) * F_d
 
 
-def markers(run: RecordedRun, summary: dict[str, Any] | None) -> list[Marker]:
+def markers(run: ReportData, summary: dict[str, Any] | None) -> list[Marker]:
     """Setpoint jumps, PF force steps and the first violation, in time order."""
     out: list[Marker] = []
-    t = run.t_ns * 1e-9
-    if _has(run, "/monitor", "P_setpoint"):
-        for j in np.flatnonzero(run.field("/monitor", "P_setpoint")):
-            out.append(Marker(float(t[j]), "setpoint jump", "#6a1b9a", "--"))
+    for t in run.setpoint_jumps_s():
+        out.append(Marker(float(t), "setpoint jump", "#6a1b9a", "--"))
     controller = _scenario(run).get("controller", {})
     if controller.get("strategy") == "pf":
         for step in controller.get("force_steps", []):
@@ -163,22 +172,23 @@ def _first_violation(summary: dict[str, Any]) -> tuple[float | None, float | Non
     return (None if per_period is None else float(per_period)), first
 
 
-def relative_residual(run: RecordedRun) -> tuple[np.ndarray, np.ndarray, float]:
+def _data(run: ReportData | RecordedRun) -> ReportData:
+    return ReportData.from_run(run) if isinstance(run, RecordedRun) else run
+
+
+def relative_residual(run: ReportData | RecordedRun) -> tuple[np.ndarray, np.ndarray, float]:
     """Audited samples' times [s], |residual| / rms(scale) [-] there, and rms(scale) [W].
 
     scale = |dVdt_predicted| + |P_known| + |dKdt| (monitor/verdict.py: the power flows the
     audit explains); the rms is over the audited samples, as in ``audit_residual_rel_rms``.
+    The samples are every audited state while the run has fewer states than the envelope's
+    buckets, else each bucket's smallest and largest (`ReportData.residual_dots`).
     """
-    audited = run.field("/monitor", "audited") > 0.5
-    res = run.field("/monitor", "residual")
-    audited &= np.isfinite(res)
-    scale = np.zeros(run.n_steps)
-    for name in ("dVdt_predicted", "P_known", "dKdt"):
-        if _has(run, "/monitor", name):
-            scale += np.abs(run.field("/monitor", name))
-    ref = float(np.sqrt(np.mean(scale[audited] ** 2))) if audited.any() else 0.0
-    rel = np.abs(res[audited]) / ref if ref > 0 else np.full(int(audited.sum()), np.nan)
-    return run.t_ns[audited] * 1e-9, rel, ref
+    data = _data(run)
+    t, res = data.residual_dots()
+    ref = data.audit_reference()
+    rel = res / ref if ref > 0 else np.full(res.size, np.nan)
+    return t, rel, ref
 
 
 def header_lines(summary: dict[str, Any] | None) -> tuple[str, str, list[str]]:
@@ -216,14 +226,13 @@ def _draw_markers(ax: Axes, marks: list[Marker], *, legend: bool) -> None:
         ax.axvline(m.t_s, color=m.colour, ls=m.style, lw=1.0, alpha=0.8, label=label)
 
 
-def _ylim_from(ax: Axes, arrays: list[np.ndarray]) -> None:
-    """Fit the y range to these samples (5 % margin), ignoring what else is drawn."""
-    finite = [a[np.isfinite(a)] for a in arrays]
-    finite = [a for a in finite if a.size]
-    if not finite:
+def _ylim_from(ax: Axes, lows: list[float], highs: list[float]) -> None:
+    """Fit the y range to these finite extremes (5 % margin), ignoring what else is drawn."""
+    lows = [v for v in lows if np.isfinite(v)]
+    highs = [v for v in highs if np.isfinite(v)]
+    if not lows or not highs:
         return
-    lo = min(float(a.min()) for a in finite)
-    hi = max(float(a.max()) for a in finite)
+    lo, hi = min(lows), max(highs)
     pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1e-12) * 0.05
     ax.set_ylim(lo - pad, hi + pad)
 
@@ -233,89 +242,112 @@ def make_report(
 ) -> Path:
     """Write the report figure of the run in `mcap_path` to `png_path`; returns `png_path`.
 
+    The MCAP is streamed (`ReportData.from_mcap`: bounded memory, a killed run's file too).
     `summary` defaults to the summary.json beside the MCAP (absent: the header says n/a).
     """
     mcap_path = Path(mcap_path)
-    run = read_run(mcap_path, recover=True)
+    data = ReportData.from_mcap(mcap_path)
     if summary is None:
         summary = load_summary(mcap_path)
-    fig = draw_report(run, summary)
+    return write_report(data, png_path, summary=summary)
+
+
+def write_report(data: ReportData, png_path: str | Path, *, summary: dict[str, Any] | None) -> Path:
+    """Write the report figure of `data` (e.g. the sink `dualarm run` fed) to `png_path`."""
+    fig = draw_report(data, summary)
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png_path, dpi=100)
+    fig.savefig(png_path, dpi=DPI)
     return png_path
 
 
-def draw_report(run: RecordedRun, summary: dict[str, Any] | None) -> Figure:
+# Fixed layout [inches]: header on top, then one band per panel (title + axes), x label below;
+# the right margin holds the legends (and the pose panel's right-hand axis).
+FIG_WIDTH, HEAD_H, PANEL_H, AXES_H, FOOT_H = 12.0, 1.15, 2.25, 1.8, 0.45
+LEFT, RIGHT = 0.85, 3.35
+DPI = 100
+
+
+def draw_report(run: ReportData | RecordedRun, summary: dict[str, Any] | None) -> Figure:
     """The report figure (not saved); axes carry a title, an x and a y label with units."""
-    t = run.t_ns * 1e-9
-    scenario = _scenario(run)
-    marks = markers(run, summary)
+    data = _data(run)
+    scenario = _scenario(data)
+    marks = markers(data, summary)
     drawers = [
         d
         for d in (_panel_V, _panel_power, _panel_residual, _panel_force, _panel_torque, _panel_pose)
-        if d(run, None, scenario, summary)
+        if d(data, None, scenario, summary)
     ]
     n = max(len(drawers), 1)
-    fig = Figure(figsize=(12, 2.25 * n + 1.6), layout="constrained")
+    height = HEAD_H + PANEL_H * n + FOOT_H
+    fig = Figure(figsize=(FIG_WIDTH, height))
     FigureCanvasAgg(fig)
-    subfigs: Any = fig.subfigures(2, 1, height_ratios=[1.25, 2.25 * n])  # an array of two
-    head, body = subfigs
-    axes = body.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+    axes: list[Axes] = []
+    for k in range(n):
+        bottom = FOOT_H + PANEL_H * (n - 1 - k)
+        rect = (LEFT / FIG_WIDTH, bottom / height, 1 - (LEFT + RIGHT) / FIG_WIDTH, AXES_H / height)
+        axes.append(fig.add_axes(rect, sharex=axes[0] if axes else None))
     for k, (ax, draw) in enumerate(zip(axes, drawers, strict=False)):
-        draw(run, ax, scenario, summary)
+        draw(data, ax, scenario, summary)
         _draw_markers(ax, marks, legend=k == 0)
         ax.grid(True, alpha=0.3)
-        x_legend = 1.07 if draw is _panel_pose else 1.005  # clear of the right-hand axis
+        x_legend = 1.1 if draw is _panel_pose else 1.005  # clear of the right-hand axis
         ax.legend(loc="upper left", bbox_to_anchor=(x_legend, 1.0), fontsize=8, frameon=False)
         ax.set_xlabel("")
+        if k < n - 1:
+            ax.tick_params(labelbottom=False)
     if not drawers:
         axes[0].text(0.5, 0.5, "no monitor/control fields recorded", ha="center")
         axes[0].set_ylabel("[-]")
     axes[-1].set_xlabel("simulation time [s]")
-    if len(t):
-        axes[-1].set_xlim(t[0], t[-1])
+    t0, t1 = data.t_range_s()
+    if data.n_steps:
+        axes[-1].set_xlim(t0, t1)
 
-    steps = physics_steps(run, summary)
-    state = "INCOMPLETE (recovered from a killed run)" if run.recovered else f"{run.status}"
+    steps = physics_steps(data, summary)
+    state = "INCOMPLETE (recovered from a killed run)" if data.recovered else f"{data.status}"
+    assert data.header is not None
     title = (
-        f"{run.header.run_name}: {steps} physics steps, {run.sim_time_s:.3f} s simulated, "
+        f"{data.header.run_name}: {steps} physics steps, {data.sim_time_s:.3f} s simulated, "
         f"recording {state}"
     )
     first, colour, lines = header_lines(summary)
-    head.suptitle(title, fontsize=11, x=0.01, ha="left")
-    head.text(0.01, 0.55, first, fontsize=15, fontweight="bold", color=colour, va="center")
+
+    def y_of(inches_from_top: float) -> float:
+        return 1.0 - inches_from_top / height
+
+    fig.text(0.01, y_of(0.2), title, fontsize=11, ha="left", va="center")
+    fig.text(0.01, y_of(0.5), first, fontsize=15, fontweight="bold", color=colour, va="center")
     for i, line in enumerate(lines):
-        head.text(0.01, 0.28 - 0.22 * i, line, fontsize=10, va="center", family="monospace")
+        fig.text(0.01, y_of(0.8 + 0.22 * i), line, fontsize=10, va="center", family="monospace")
     return fig
 
 
 # Each panel function returns whether it has data; with ax=None it only checks.
 
 
-def _panel_V(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
-    if not _has(run, "/monitor", "V"):
+def _panel_V(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    if not run.has("V"):
         return False
     if ax is None:
         return True
-    t = run.t_ns * 1e-9
-    V = run.field("/monitor", "V")
-    ax.plot(t, V - V[-1], color="#1f77b4", lw=1.2, label=f"V - V_end (V_end = {V[-1]:.4g} J)")
-    if _has(run, "/monitor", "V_kinetic"):
-        ax.plot(t, run.field("/monitor", "V_kinetic"), color="#ff7f0e", lw=1.0, label="V_kinetic")
+    t, V = run.line("V")
+    V_end = run.last("V")
+    ax.plot(t, V - V_end, color="#1f77b4", lw=1.2, label=f"V - V_end (V_end = {V_end:.4g} J)")
+    if run.has("V_kinetic"):
+        ax.plot(*run.line("V_kinetic"), color="#ff7f0e", lw=1.0, label="V_kinetic")
     ax.set_title("Lyapunov function, relative to its final value", loc="left", fontsize=10)
     ax.set_ylabel("V - V_end [J]")
     return True
 
 
-def _panel_power(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
-    if not _has(run, "/monitor", "dVdt"):
+def _panel_power(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    if not run.has("dVdt"):
         return False
     if ax is None:
         return True
-    t = run.t_ns * 1e-9
-    audited = run.field("/monitor", "audited") > 0.5 if _has(run, "/monitor", "audited") else None
-    shown: list[np.ndarray] = []
+    lows: list[float] = []
+    highs: list[float] = []
     styles = [("dVdt", "dV/dt measured", "#000000", 1.4, "-")]
     styles.append(("dVdt_predicted", "predicted dissipation", "#e377c2", 1.2, "--"))
     term_colours = (
@@ -324,24 +356,29 @@ def _panel_power(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | No
     styles += [(n, n, c, 1.0, "-") for n, c in zip(BOOKED_TERMS, term_colours, strict=True)]
     zero = []
     for name, label, colour, lw, ls in styles:
-        if not _has(run, "/monitor", name):
+        if not run.has(name):
             continue
-        y = run.field("/monitor", name)
-        if name in BOOKED_TERMS and not np.any(y):
+        i = run.index[name]
+        if name in BOOKED_TERMS and not run.nonzero[i]:
             zero.append(name)
             continue
-        ax.plot(t, y, color=colour, lw=lw, ls=ls, label=label)
-        shown.append(y[audited] if audited is not None and audited.any() else y)
+        ax.plot(*run.line(name), color=colour, lw=lw, ls=ls, label=label)
+        # the y range: audited samples (all samples when none is audited)
+        lo, hi = (run.audited_min, run.audited_max) if run.any_audited else (
+            run.finite_min, run.finite_max)  # fmt: skip
+        lows.append(float(lo[i]))
+        highs.append(float(hi[i]))
     if zero:
-        ax.plot([], [], " ", label="zero throughout: " + ", ".join(z[2:] for z in zero))
-    _ylim_from(ax, shown)
+        label = textwrap.fill("zero throughout: " + ", ".join(z[2:] for z in zero), 48)
+        ax.plot([], [], " ", label=label)
+    _ylim_from(ax, lows, highs)
     ax.set_title("dV/dt: measured vs predicted + booked terms", loc="left", fontsize=10)
     ax.set_ylabel("power [W]")
     return True
 
 
-def _panel_residual(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
-    if not (_has(run, "/monitor", "residual") and _has(run, "/monitor", "audited")):
+def _panel_residual(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    if not run.has(RESIDUAL):
         return False
     if ax is None:
         return True
@@ -351,18 +388,20 @@ def _panel_residual(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict |
     if tol is not None:
         ax.axhline(float(tol), color="#c62828", lw=1.2, label=f"tolerance (rms) {tol:g}")
     if rel.size and np.isfinite(rel).any():
-        rms = float(np.sqrt(np.nanmean(rel**2)))
+        rms = float(np.sqrt(run.sum_residual2 / run.n_audited)) / ref
         ax.axhline(rms, color="#1f77b4", lw=1.0, ls="--", label=f"rms {rms:.3g}")
         # Round-off residuals (1e-25 before a first motion) would stretch the log axis over
-        # 20 decades; the view starts RESIDUAL_DECADES below the larger of tolerance and max.
+        # 20 decades; the view starts at the power of two [W] at least RESIDUAL_DECADES below
+        # the larger of tolerance and max (so the samples below it are counted exactly).
         top = max(float(np.nanmax(rel)), float(tol) if tol is not None else 0.0)
-        bottom = top * 10.0**-RESIDUAL_DECADES
-        n_below = int(np.count_nonzero(rel < bottom))
+        _, e = np.frexp(top * ref * 10.0**-RESIDUAL_DECADES)  # in [2^(e-1), 2^e)
+        n_below = run.residuals_below(int(e) - 1)
         if n_below:
+            bottom = float(np.ldexp(1.0, int(e) - 1)) / ref
             ax.set_ylim(bottom, top * 3.0)
             ax.plot([], [], " ", label=f"{n_below} samples below {bottom:.0e} (off scale)")
     ax.set_title(
-        f"{AUDITED_TITLE} ({rel.size} of {run.n_steps}); rms(scale) = {ref:.3g} W",
+        f"{AUDITED_TITLE} ({run.n_audited} of {run.n_steps}); rms(scale) = {ref:.3g} W",
         loc="left",
         fontsize=10,
     )
@@ -370,27 +409,26 @@ def _panel_residual(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict |
     return True
 
 
-def _panel_force(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
-    has_f = _has(run, "/control", "sensor_force")
-    has_i = _has(run, "/control", "internal_force")
+def _panel_force(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    has_f = run.has("sensor_force 0")
+    has_i = run.has("internal_force")
     if not (has_f or has_i):
         return False
     if ax is None:
         return True
-    t = run.t_ns * 1e-9
     if has_f:
-        f = run.field("/control", "sensor_force")
         for i, axis in enumerate("xyz"):
-            ax.plot(t, f[:, i], color=XYZ_COLOURS[i], lw=0.9, label=f"F_s {axis}")
-    if has_f and _has(run, "/control", "sensor_wrench_seen"):
-        seen = run.field("/control", "sensor_wrench_seen")[:, :3]
-        if not np.array_equal(seen, f):  # a sensor chain or sampling: draw what the law saw
-            for i, axis in enumerate("xyz"):
-                ax.plot(t, seen[:, i], color=XYZ_COLOURS[i], lw=0.6, alpha=0.45,
-                        label=f"seen by the law {axis}")  # fmt: skip
+            ax.plot(*run.line(f"sensor_force {i}"), color=XYZ_COLOURS[i], lw=0.9,
+                    label=f"F_s {axis}")  # fmt: skip
+    if has_f and run.has("sensor_wrench_seen 0") and run.seen_differs:
+        # a sensor chain or sampling: draw what the law saw
+        for i, axis in enumerate("xyz"):
+            ax.plot(*run.line(f"sensor_wrench_seen {i}"), color=XYZ_COLOURS[i], lw=0.6,
+                    alpha=0.45, label=f"seen by the law {axis}")  # fmt: skip
     if has_i:
-        ax.plot(t, run.field("/control", "internal_force"), color="#000000", lw=1.3,
+        ax.plot(*run.line("internal_force"), color="#000000", lw=1.3,
                 label="internal force (along the load)")  # fmt: skip
+    t, _ = run.line("sensor_force 0" if has_f else "internal_force")
     ref = force_reference(sc.get("controller", {}), sc.get("model", {}), sc.get("targets", {}), t)
     if ref is not None:
         F_d, F_star = ref
@@ -402,36 +440,32 @@ def _panel_force(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | No
     return True
 
 
-def _panel_torque(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
-    if not _has(run, "/control", "sensor_torque"):
+def _panel_torque(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    if not run.has("sensor_torque 0"):
         return False
     if ax is None:
         return True
-    t = run.t_ns * 1e-9
-    m = run.field("/control", "sensor_torque")
     for i, axis in enumerate("xyz"):
-        ax.plot(t, m[:, i], color=XYZ_COLOURS[i], lw=0.9, label=f"M_s {axis}")
+        ax.plot(*run.line(f"sensor_torque {i}"), color=XYZ_COLOURS[i], lw=0.9,
+                label=f"M_s {axis}")  # fmt: skip
     ax.set_title("sensed torque (world frame)", loc="left", fontsize=10)
     ax.set_ylabel("torque [N m]")
     return True
 
 
-def _panel_pose(run: RecordedRun, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
-    arms = [a for a in ("leader", "follower") if _has(run, "/control", f"pose_error_{a}")]
+def _panel_pose(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
+    arms = [a for a in ("leader", "follower") if run.has(f"pose_error_{a} pos")]
     if not arms:
         return False
     if ax is None:
         return True
-    t = run.t_ns * 1e-9
     rot = ax.twinx()
     colours = {"leader": "#1f77b4", "follower": "#ff7f0e"}
     for arm in arms:
-        e = run.field("/control", f"pose_error_{arm}")
-        e = e[:, None] if e.ndim == 1 else e
-        ax.plot(t, np.linalg.norm(e[:, :3], axis=1), color=colours[arm], lw=1.1,
+        ax.plot(*run.line(f"pose_error_{arm} pos"), color=colours[arm], lw=1.1,
                 label=f"{arm} |position error| [m]")  # fmt: skip
-        if e.shape[1] >= 6:
-            rot.plot(t, np.linalg.norm(e[:, 3:6], axis=1), color=colours[arm], lw=0.9, ls=":",
+        if run.has(f"pose_error_{arm} rot"):
+            rot.plot(*run.line(f"pose_error_{arm} rot"), color=colours[arm], lw=0.9, ls=":",
                      label=f"{arm} |rotation error| [rad] (right)")  # fmt: skip
             ax.plot([], [], color=colours[arm], lw=0.9, ls=":",
                     label=f"{arm} |rotation error| [rad] (right)")  # fmt: skip
