@@ -48,6 +48,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatter, NullFormatter
 
 from .mcap_read import RecordedRun
 from .report_data import RESIDUAL, ReportData
@@ -257,7 +258,7 @@ def write_report(data: ReportData, png_path: str | Path, *, summary: dict[str, A
     fig = draw_report(data, summary)
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png_path, dpi=DPI)
+    fig.savefig(png_path, dpi=DPI, pil_kwargs=PNG_OPTIONS)
     return png_path
 
 
@@ -266,6 +267,8 @@ def write_report(data: ReportData, png_path: str | Path, *, summary: dict[str, A
 FIG_WIDTH, HEAD_H, PANEL_H, AXES_H, FOOT_H = 12.0, 1.15, 2.25, 1.8, 0.45
 LEFT, RIGHT = 0.85, 3.35
 DPI = 100
+TITLE_Y = 1.02  # panel titles at a fixed height (axes fraction): no per-draw title placement
+PNG_OPTIONS = {"compress_level": 1}  # zlib level 1: a few % larger file, ~5x faster to write
 
 
 def draw_report(run: ReportData | RecordedRun, summary: dict[str, Any] | None) -> Figure:
@@ -326,6 +329,10 @@ def draw_report(run: ReportData | RecordedRun, summary: dict[str, Any] | None) -
 # Each panel function returns whether it has data; with ax=None it only checks.
 
 
+def _title(ax: Axes, text: str) -> None:
+    ax.set_title(text, loc="left", fontsize=10, y=TITLE_Y)
+
+
 def _panel_V(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None) -> bool:
     if not run.has("V"):
         return False
@@ -336,7 +343,7 @@ def _panel_V(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None) -
     ax.plot(t, V - V_end, color="#1f77b4", lw=1.2, label=f"V - V_end (V_end = {V_end:.4g} J)")
     if run.has("V_kinetic"):
         ax.plot(*run.line("V_kinetic"), color="#ff7f0e", lw=1.0, label="V_kinetic")
-    ax.set_title("Lyapunov function, relative to its final value", loc="left", fontsize=10)
+    _title(ax, "Lyapunov function, relative to its final value")
     ax.set_ylabel("V - V_end [J]")
     return True
 
@@ -372,7 +379,7 @@ def _panel_power(run: ReportData, ax: Axes | None, sc: dict, summary: dict | Non
         label = textwrap.fill("zero throughout: " + ", ".join(z[2:] for z in zero), 48)
         ax.plot([], [], " ", label=label)
     _ylim_from(ax, lows, highs)
-    ax.set_title("dV/dt: measured vs predicted + booked terms", loc="left", fontsize=10)
+    _title(ax, "dV/dt: measured vs predicted + booked terms")
     ax.set_ylabel("power [W]")
     return True
 
@@ -384,6 +391,9 @@ def _panel_residual(run: ReportData, ax: Axes | None, sc: dict, summary: dict | 
         return True
     t_a, rel, ref = relative_residual(run)
     ax.semilogy(t_a, rel, ".", ms=1.5, color="#1f77b4", label="|residual| / rms(scale)")
+    # plain "1e-05" labels: the default 10^x ones build matplotlib's mathtext parser (~0.3 s)
+    ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
+    ax.yaxis.set_minor_formatter(NullFormatter())
     tol = summary.get("audit_tolerance") if summary is not None else None
     if tol is not None:
         ax.axhline(float(tol), color="#c62828", lw=1.2, label=f"tolerance (rms) {tol:g}")
@@ -400,11 +410,7 @@ def _panel_residual(run: ReportData, ax: Axes | None, sc: dict, summary: dict | 
             bottom = float(np.ldexp(1.0, int(e) - 1)) / ref
             ax.set_ylim(bottom, top * 3.0)
             ax.plot([], [], " ", label=f"{n_below} samples below {bottom:.0e} (off scale)")
-    ax.set_title(
-        f"{AUDITED_TITLE} ({run.n_audited} of {run.n_steps}); rms(scale) = {ref:.3g} W",
-        loc="left",
-        fontsize=10,
-    )
+    _title(ax, f"{AUDITED_TITLE} ({run.n_audited} of {run.n_steps}); rms(scale) = {ref:.3g} W")
     ax.set_ylabel("relative residual [-]")
     return True
 
@@ -435,7 +441,7 @@ def _panel_force(run: ReportData, ax: Axes | None, sc: dict, summary: dict | Non
         ax.plot(t, F_d, color="#00838f", lw=1.2, ls="--", label="F_d desired")
         if F_star is not None:
             ax.plot(t, F_star, color="#ff6f00", lw=1.6, ls=":", label="F* = kf/(1+kf) F_d")
-    ax.set_title("sensed force (true spring force F_s, world frame)", loc="left", fontsize=10)
+    _title(ax, "sensed force (true spring force F_s, world frame)")
     ax.set_ylabel("force [N]")
     return True
 
@@ -448,7 +454,7 @@ def _panel_torque(run: ReportData, ax: Axes | None, sc: dict, summary: dict | No
     for i, axis in enumerate("xyz"):
         ax.plot(*run.line(f"sensor_torque {i}"), color=XYZ_COLOURS[i], lw=0.9,
                 label=f"M_s {axis}")  # fmt: skip
-    ax.set_title("sensed torque (world frame)", loc="left", fontsize=10)
+    _title(ax, "sensed torque (world frame)")
     ax.set_ylabel("torque [N m]")
     return True
 
@@ -469,7 +475,7 @@ def _panel_pose(run: ReportData, ax: Axes | None, sc: dict, summary: dict | None
                      label=f"{arm} |rotation error| [rad] (right)")  # fmt: skip
             ax.plot([], [], color=colours[arm], lw=0.9, ls=":",
                     label=f"{arm} |rotation error| [rad] (right)")  # fmt: skip
-    ax.set_title("tool pose errors", loc="left", fontsize=10)
+    _title(ax, "tool pose errors")
     ax.set_ylabel("position error [m]")
     rot.set_ylabel("rotation error [rad]")
     return True
