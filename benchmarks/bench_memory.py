@@ -11,10 +11,10 @@ a 10-s one.
 
     python benchmarks/bench_memory.py --report [--durations 10 600]
 
-report.png instead, per duration: the run with the report sink on (what `dualarm run` does:
-recording/report_data.py, fed the recorder's blocks), its report drawn from that sink
-(`write_report`), then in a second fresh process the same report streamed from the run's MCAP
-(`make_report`, what `dualarm report` does); time and peak RSS of each, side by side, with the
+report.png instead, per duration: the run alone (as above); the run with the report sink on
+(what `dualarm run` does: recording/report_data.py, fed the recorder's blocks) and its report
+drawn from that sink (`write_report`); then in a fresh process the same report streamed from
+the run's MCAP (`make_report`, what `dualarm report` does). Time and peak RSS of each, with the
 ratio to the shortest run. With ``--whole-history`` also the old data path (the whole MCAP
 decoded with `read_run`, then drawn) at the durations <= 60 s.
 """
@@ -68,7 +68,7 @@ from dualarm_sim.runner import run
 from dualarm_sim.scenario import load_scenario
 from dualarm_sim.sinks import make_recorder
 scenario = load_scenario(sys.argv[1], [f"run.duration={sys.argv[2]}"])
-out, data = Path(sys.argv[3]), ReportData()
+out, data = Path(sys.argv[3]), ReportData(threaded=True)  # as dualarm run
 t0 = time.perf_counter()
 result = run(scenario, out_dir=out, sinks=lambda s, d: make_recorder(s, d, rerun="off",
              mcap=True, report=data))
@@ -94,19 +94,23 @@ print(json.dumps({"import": t1 - t0, "report": time.perf_counter() - t1}))
 
 
 def _child(code: str, *argv: str) -> tuple[float, dict[str, float]]:
-    """(peak RSS [MB], the child's JSON output) of `code` in a fresh process."""
+    """(peak RSS [MB], the child's JSON output + "process": its wall time [s]) of `code` in a
+    fresh process."""
+    t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-c", code, *argv], stdout=subprocess.PIPE, text=True)
     _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
     out = proc.stdout.read().strip() if proc.stdout else ""
     if status != 0:
         raise SystemExit(f"child {argv} failed (status {status})")
-    return usage.ru_maxrss / 1024.0, json.loads(out.splitlines()[-1])
+    return usage.ru_maxrss / 1024.0, json.loads(out.splitlines()[-1]) | {"process": wall}
 
 
 def report_costs(scenario: str, durations: list[float], whole_history: bool) -> None:
     """The report.png table (see the module docstring)."""
     rows = []
     for d in durations:
+        alone_mb, alone_wall, _ = peak_rss_mb(scenario, d, False)
         with tempfile.TemporaryDirectory() as tmp:
             run_mb, live = _child(REPORT_CHILD, scenario, str(d), f"{tmp}/run")
             mcap = f"{tmp}/run/run.mcap"
@@ -115,23 +119,25 @@ def report_costs(scenario: str, durations: list[float], whole_history: bool) -> 
             if whole_history and d <= 60:
                 old = _child(FILE_CHILD, mcap, "whole")
             size = os.path.getsize(mcap) / 1e6
-        rows.append((d, run_mb, live, file_mb, stream, old, size))
+        rows.append((d, run_mb, live, file_mb, stream, old, size, alone_mb, alone_wall))
     print(f"{scenario}: report.png, MCAP on, Rerun off, one fresh process each")
     print(
-        f"{'run':>7s} {'MCAP MB':>8s} | {'dualarm run: run s':>18s} {'report s':>9s} "
+        f"{'run':>7s} {'MCAP MB':>8s} | {'no report: process s':>20s} {'peak MB':>8s} | "
+        f"{'+ report sink: process s':>24s} {'report s':>9s} "
         f"{'peak MB':>8s} | {'from the MCAP: s':>16s} {'peak MB':>8s}"
         + (f" | {'read_run path: s':>16s} {'peak MB':>8s}" if whole_history else "")
     )
-    for d, run_mb, live, file_mb, stream, old, size in rows:
+    for d, run_mb, live, file_mb, stream, old, size, alone_mb, alone_wall in rows:
         line = (
-            f"{d:6g}s {size:8.1f} | {live['run']:18.2f} {live['report']:9.3f} {run_mb:8.1f} | "
+            f"{d:6g}s {size:8.1f} | {alone_wall:20.2f} {alone_mb:8.1f} | "
+            f"{live['process']:24.2f} {live['report']:9.3f} {run_mb:8.1f} | "
             f"{stream['report']:16.2f} {file_mb:8.1f}"
         )
         if whole_history:
             line += f" | {old[1]['report']:16.2f} {old[0]:8.1f}" if old else " |   (not run)"
         print(line)
     base = rows[0]
-    for d, run_mb, live, file_mb, stream, _, _ in rows[1:]:
+    for d, run_mb, live, file_mb, stream, *_ in rows[1:]:
         ratio = live["report"] / base[2]["report"]
         print(
             f"{d:g} s vs {base[0]:g} s: report from the sink {ratio:.2f}x "

@@ -190,7 +190,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         def progress(step: int, total: int) -> None:
             bar.update(task, completed=step, total=total)
 
-        report = ReportData()  # fed the MCAP's blocks: report.png without reading it back
+        # fed the MCAP's blocks, on its own thread: report.png without reading the file back
+        report = ReportData(threaded=True)
         result = run(
             scenario,
             out_dir=Path(args.out) if args.out else None,

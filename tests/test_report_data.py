@@ -26,7 +26,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[ReportData, Path
     """A 2.5-s PP run with a setpoint step (three blocks of the recorder), its live report
     data (4096 buckets: every sample) and its run directory."""
     out = tmp_path_factory.mktemp("report_data") / "run"
-    live = ReportData(capacity=CAPACITY)
+    live = ReportData(capacity=CAPACITY, threaded=True)  # as dualarm run feeds it
     run(
         load_scenario("pp_step", ["run.duration=2.5", "targets.steps=[{t=0.1,offset=[0,0,0.01]}]"]),
         out_dir=out,

@@ -265,7 +265,7 @@ def write_report(data: ReportData, png_path: str | Path, *, summary: dict[str, A
 # Fixed layout [inches]: header on top, then one band per panel (title + axes), x label below;
 # the right margin holds the legends (and the pose panel's right-hand axis).
 FIG_WIDTH, HEAD_H, PANEL_H, AXES_H, FOOT_H = 12.0, 1.15, 2.25, 1.8, 0.45
-LEFT, RIGHT = 0.85, 3.35
+LEFT, RIGHT = 0.85, 3.5
 DPI = 100
 TITLE_Y = 1.02  # panel titles at a fixed height (axes fraction): no per-draw title placement
 PNG_OPTIONS = {"compress_level": 1}  # zlib level 1: a few % larger file, ~5x faster to write

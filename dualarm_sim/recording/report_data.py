@@ -7,7 +7,7 @@ the drawn series live in an `Envelope` (fixed number of time buckets, every samp
 the run has fewer states than buckets), and what the panels need over the whole run is kept as
 running scalars:
 
-* per series, the finite minimum and maximum over all states and over audited states (the
+* per /monitor line, the finite minimum and maximum over all states and over audited states (the
   power panel's y range), and whether it is ever non-zero ("zero throughout");
 * the residual's audit reference ``rms(scale)``, scale = |dVdt_predicted| + |P_known| + |dKdt|
   (monitor/verdict.py), as a running sum of squares over the audited states, the audited
@@ -18,6 +18,8 @@ running scalars:
 
 from __future__ import annotations
 
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +44,13 @@ EXPONENTS = 2200  # np.frexp exponents of float64 lie in [-1073, 1024]
 EXPONENT_OFFSET = 1100
 
 
-def _has(header: RunHeader, topic: str, name: str) -> bool:
-    return topic in header.topics and any(f == name for f, _ in header.topics[topic])
+def _finite_extremes(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per column, min and max of the finite values of `x` (n, k) (NaN where none)."""
+    lo, hi = np.fmin.reduce(x, axis=0), np.fmax.reduce(x, axis=0)
+    if np.isinf(lo).any() or np.isinf(hi).any():  # rare: leave infinities out
+        f = np.where(np.isfinite(x), x, np.nan)
+        lo, hi = np.fmin.reduce(f, axis=0), np.fmax.reduce(f, axis=0)
+    return lo, hi
 
 
 class ReportData:
@@ -52,10 +59,19 @@ class ReportData:
 
     Args:
         capacity: time buckets of the envelope (of the order of the figure's pixel width).
+        threaded: add blocks on a worker thread (`dualarm run`: off the stepping thread; at
+            most `max_pending_blocks` wait, so memory stays bounded); read only after `close`.
+        max_pending_blocks: bound of the worker's queue [blocks].
     """
 
-    def __init__(self, *, capacity: int = 2048) -> None:
+    def __init__(
+        self, *, capacity: int = 2048, threaded: bool = False, max_pending_blocks: int = 4
+    ) -> None:
         self.capacity = capacity
+        self._queue: queue.Queue[Block | None] = queue.Queue(maxsize=max_pending_blocks)
+        self._worker: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._threaded = threaded
         self.header: RunHeader | None = None
         self.status: str | None = None
         """Close status of the run (None: never closed, e.g. a killed run's file)."""
@@ -103,19 +119,19 @@ class ReportData:
         self._force = ctl.get("sensor_force")
         self.keys = tuple(keys)
         self.index = {k: i for i, k in enumerate(keys)}
-        s = len(keys)
         self.envelope = Envelope(
-            s, n_events=int(self._setpoint_col is not None), capacity=self.capacity
+            len(keys), n_events=int(self._setpoint_col is not None), capacity=self.capacity
         )
-        self.finite_min = np.full(s, np.nan)
-        """Per series, the minimum of its finite values over all states (NaN: none)."""
-        self.finite_max = np.full(s, np.nan)
-        self.audited_min = np.full(s, np.nan)
-        """Per series, the minimum of its finite values over audited states (NaN: none)."""
-        self.audited_max = np.full(s, np.nan)
+        m = self._m_cols.size  # the /monitor lines: the first m keys
+        self.finite_min = np.full(m, np.nan)
+        """Per /monitor line, the minimum of its finite values over all states (NaN: none)."""
+        self.finite_max = np.full(m, np.nan)
+        self.audited_min = np.full(m, np.nan)
+        """Per /monitor line, the minimum of its finite values at audited states (NaN: none)."""
+        self.audited_max = np.full(m, np.nan)
         self.any_audited = False
-        self.nonzero = np.zeros(s, bool)
-        """Per series, whether any value is non-zero (NaN counts, as in ``np.any``)."""
+        self.nonzero = np.zeros(m, bool)
+        """Per /monitor line, whether any value is non-zero (NaN counts, as in ``np.any``)."""
         self.seen_differs = False
         """Whether sensor_wrench_seen[:3] ever differs from sensor_force (NaN differs)."""
         self.n_audited = 0
@@ -127,7 +143,26 @@ class ReportData:
         self.t_last_ns = 0
 
     def write_block(self, block: Block) -> None:
-        """Add one block's rows (bounded work and memory per block)."""
+        """Add one block's rows (bounded work and memory per block); threaded: queue it."""
+        if self._error is not None:
+            raise RuntimeError("ReportData worker thread failed") from self._error
+        if not self._threaded:
+            self._add(block)
+            return
+        if self._worker is None:
+            self._worker = threading.Thread(target=self._run, name="ReportData", daemon=True)
+            self._worker.start()
+        self._queue.put(block)
+
+    def _run(self) -> None:
+        while (block := self._queue.get()) is not None:
+            if self._error is None:  # after a failure keep draining: the producer never waits
+                try:
+                    self._add(block)
+                except BaseException as exc:  # re-raised on the caller's thread
+                    self._error = exc
+
+    def _add(self, block: Block) -> None:
         n = block.n_steps
         if n == 0:
             return
@@ -157,15 +192,16 @@ class ReportData:
         if self._setpoint_col is not None:
             events = (mon[:, self._setpoint_col] != 0)[:, None]  # type: ignore[index]
         self.envelope.add(block.t_ns, x, events)
-        finite = np.isfinite(x)
-        self.finite_min = np.fmin(self.finite_min, np.fmin.reduce(np.where(finite, x, np.nan)))
-        self.finite_max = np.fmax(self.finite_max, np.fmax.reduce(np.where(finite, x, np.nan)))
+        lines = x[:, : self._m_cols.size]
+        lo, hi = _finite_extremes(lines)
+        self.finite_min = np.fmin(self.finite_min, lo)
+        self.finite_max = np.fmax(self.finite_max, hi)
         if audited is not None and audited.any():
             self.any_audited = True
-            xa = np.where(finite & audited[:, None], x, np.nan)
-            self.audited_min = np.fmin(self.audited_min, np.fmin.reduce(xa))
-            self.audited_max = np.fmax(self.audited_max, np.fmax.reduce(xa))
-        self.nonzero |= np.any(x != 0, axis=0)
+            lo, hi = _finite_extremes(lines[audited])
+            self.audited_min = np.fmin(self.audited_min, lo)
+            self.audited_max = np.fmax(self.audited_max, hi)
+        self.nonzero |= np.any(lines != 0, axis=0)
         if self._seen is not None and self._force is not None and not self.seen_differs:
             seen = ctl[:, self._seen.start : self._seen.start + 3]  # type: ignore[index]
             self.seen_differs = bool(np.any(seen != ctl[:, self._force]))  # type: ignore[index]
@@ -184,8 +220,14 @@ class ReportData:
         self.exponents += np.bincount(e + EXPONENT_OFFSET, minlength=EXPONENTS)
 
     def close(self, status: str) -> None:
-        """Record the run's close status."""
+        """Record the run's close status (threaded: after the queued blocks are added)."""
+        if self._worker is not None:
+            self._queue.put(None)
+            self._worker.join()
+            self._worker = None
         self.status = status
+        if self._error is not None:
+            raise RuntimeError("ReportData worker thread failed") from self._error
 
     # -- what the panels read --------------------------------------------------------------
 
@@ -246,7 +288,7 @@ class ReportData:
         """The report data of a decoded run (its rows as one block)."""
         data = cls(capacity=capacity)
         data.open(run.header)
-        data.write_block(Block(run.t_ns, run.topics, run.tf_t_ns, run.tf_pose))
+        data._add(Block(run.t_ns, run.topics, run.tf_t_ns, run.tf_pose))
         data.status, data.recovered = run.status, run.recovered
         return data
 
