@@ -9,16 +9,20 @@ numpy decoder when they match it, else with google.protobuf dynamic messages bui
 
 from __future__ import annotations
 
+import io
 import json
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Protocol
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from .header import Block, RunHeader, TopicLayout
 from .mcap_sink import (
@@ -348,32 +352,45 @@ def stream_run(
             return 0
         return min(len(pending[t][0]) for t in names)
 
+    def on_message(channel_id: int, log_time: int, data: bytes) -> None:
+        topic = topic_of.get(channel_id)
+        if topic is None:
+            return  # /tf, /scene
+        times, msgs = pending[topic]
+        times.append(log_time)
+        msgs.append(data)
+        if len(times) >= block_rows and (n := ready()) >= block_rows:
+            flush(n)
+
+    def on_record(record: Any) -> None:
+        nonlocal complete
+        if isinstance(record, Channel):
+            if META_LAYOUT not in metadata or record.topic in layout_topics():
+                topic_of[record.id] = record.topic
+                schema_of[record.topic] = record.schema_id
+                pending.setdefault(record.topic, ([], []))
+        elif isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Attachment) and not header:
+            attachments[record.name] = bytes(record.data)
+        elif isinstance(record, Footer):
+            complete = True
+
     with path.open("rb") as f:
-        reader = StreamReader(_StrictReader(f, total), record_size_limit=None)  # type: ignore[arg-type]
         try:
-            for record in reader.records:
-                if isinstance(record, Message):
-                    topic = topic_of.get(record.channel_id)
-                    if topic is None:
-                        continue  # /tf, /scene
-                    times, msgs = pending[topic]
-                    times.append(record.log_time)
-                    msgs.append(record.data)
-                    if len(times) >= block_rows and (n := ready()) >= block_rows:
-                        flush(n)
-                elif isinstance(record, Channel):
-                    if META_LAYOUT not in metadata or record.topic in layout_topics():
-                        topic_of[record.id] = record.topic
-                        schema_of[record.topic] = record.schema_id
-                        pending.setdefault(record.topic, ([], []))
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Metadata):
-                    metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Attachment) and not header:
-                    attachments[record.name] = bytes(record.data)
-                elif isinstance(record, Footer):
-                    complete = True
+            for record in _top_level_records(f, total):
+                if isinstance(record, Chunk):  # the bulk: its messages decoded here, fast
+                    for item in _chunk_records(record):
+                        if isinstance(item, tuple):
+                            on_message(*item)
+                        else:
+                            on_record(item)
+                elif isinstance(record, Message):
+                    on_message(record.channel_id, record.log_time, record.data)
+                else:
+                    on_record(record)
         except _NotARun:
             raise
         except (McapError, struct.error, ValueError, RuntimeError):
@@ -384,3 +401,63 @@ def stream_run(
     flush(ready())
     close = metadata.get(META_CLOSE)
     return not complete, close.get("status") if close else None
+
+
+MAGIC = b"\x89MCAP0\r\n"  # the first (and last) 8 bytes of an MCAP file
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_PARSED: dict[int, Any] = {
+    Opcode.HEADER: Header, Opcode.FOOTER: Footer, Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk, Opcode.ATTACHMENT: Attachment,
+    Opcode.METADATA: Metadata,
+}  # fmt: skip
+"""Top-level records `stream_run` uses; the others (indexes, statistics) are skipped unread."""
+
+
+def _top_level_records(f: IO[bytes], total: int) -> Iterator[Any]:
+    """The top-level records of an MCAP file up to its footer, or up to the last complete one
+    (a killed writer's file: a record that reaches past the end of the file ends the walk).
+
+    Messages come back as `Message`, the rest as the mcap library's records; message indexes
+    (one per chunk, ~1 us per message to parse) and the summary's indexes are skipped."""
+    if f.read(len(MAGIC)) != MAGIC:
+        raise _NotARun(f"{getattr(f, 'name', 'file')}: no MCAP magic at its start")
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            return
+        opcode = head[0]
+        (length,) = struct.unpack_from("<Q", head, 1)
+        if length > total - f.tell():
+            return  # incomplete: a kill
+        if opcode == Opcode.MESSAGE:
+            yield Message.read(ReadDataStream(io.BytesIO(f.read(length))), length)
+            continue
+        cls = _PARSED.get(opcode)
+        if cls is None:
+            f.seek(length, io.SEEK_CUR)
+            continue
+        record = cls.read(ReadDataStream(io.BytesIO(f.read(length))))
+        yield record
+        if cls is Footer:
+            return
+
+
+def _chunk_records(chunk: Chunk) -> Iterator[tuple[int, int, bytes] | Channel | Schema]:
+    """The records of a chunk: messages as (channel id, log time [ns], payload), channels and
+    schemas as records. The mcap library's own chunk walk builds a Message object per message
+    (~20 us each, most of a read); this slices the decompressed bytes directly."""
+    stream, length = get_chunk_data_stream(chunk)
+    data = stream.read(length)
+    view = memoryview(data)
+    pos, unpack_head = 0, _MESSAGE_HEAD.unpack_from
+    while pos + 9 <= length:
+        opcode = data[pos]
+        (size,) = struct.unpack_from("<Q", data, pos + 1)
+        start, end = pos + 9, pos + 9 + size
+        if opcode == Opcode.MESSAGE:
+            channel_id, _, log_time, _ = unpack_head(data, start)
+            yield channel_id, log_time, bytes(view[start + _MESSAGE_HEAD.size : end])
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            inner = ReadDataStream(io.BytesIO(data[start:end]))
+            yield Channel.read(inner) if opcode == Opcode.CHANNEL else Schema.read(inner)
+        pos = end
