@@ -21,8 +21,9 @@ load affects less than the medians); "raw/x" its inverse (the fraction of raw sp
 Then the fixed costs of a 1-s pp_hold run with MCAP + Rerun (python backend; what a run
 spends outside its step loop, median of repeats, ms and as a fraction of the 1-s step loop):
 scene build, home IK, target reachability, monitor init, sink header and opens, sinks close
-(drain + Rerun flush), the verdict's equilibrium search and Hessian, and `dualarm run`'s
-report.png.
+(drain + Rerun flush), the verdict's equilibrium search and Hessian, and report.png as
+`dualarm run` draws it (from the report sink fed during the run) and as `dualarm report` does
+(streamed from the MCAP).
 The machines are shared and noisy: read the ratios, not the absolute numbers.
 """
 
@@ -49,6 +50,7 @@ from dualarm_sim.monitor.energy_monitor import EnergyMonitor
 from dualarm_sim.monitor.in_step import InStepObserver
 from dualarm_sim.monitor.lyapunov import LyapunovForm
 from dualarm_sim.recording import mcap_sink, recorder, report, rerun_sink
+from dualarm_sim.recording.report_data import ReportData
 from dualarm_sim.runner import run
 from dualarm_sim.scenario import load_scenario
 from dualarm_sim.sinks import make_recorder
@@ -197,14 +199,18 @@ def fixed_costs(integrator: str, repeats: int) -> None:
         try:
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()
+                data = ReportData(threaded=True)  # as dualarm run: fed the MCAP's blocks
                 result = run(
                     scenario,
                     out_dir=Path(tmp) / "run",
-                    sinks=lambda s, d: make_recorder(s, d, rerun="save"),
+                    sinks=lambda s, d, r=data: make_recorder(s, d, rerun="save", report=r),
                 )
                 t1 = time.perf_counter()
-                report.make_report(Path(tmp) / "run" / "run.mcap", Path(tmp) / "report.png")
-                times["report.png (dualarm run)"] = time.perf_counter() - t1
+                report.write_report(data, Path(tmp) / "report.png", summary=result.summary)
+                t2 = time.perf_counter()
+                times["report.png (dualarm run)"] = t2 - t1
+                report.make_report(Path(tmp) / "run" / "run.mcap", Path(tmp) / "report2.png")
+                times["report.png (dualarm report)"] = time.perf_counter() - t2
         finally:
             for owner, attr, fn in saved:
                 setattr(owner, attr, fn)
@@ -220,6 +226,7 @@ def fixed_costs(integrator: str, repeats: int) -> None:
     for label in [lab for _, _, lab in FIXED_STAGES] + [
         "runner.run outside the loop",
         "report.png (dualarm run)",
+        "report.png (dualarm report)",
         "step loop (1000 steps)",
     ]:
         ms = statistics.median(samples[label]) * 1e3

@@ -226,3 +226,28 @@ def test_the_off_scale_count_is_exact_on_a_long_run() -> None:
     assert bottom_W == pytest.approx(2.0**k, rel=1e-12)
     assert int(note.split(" ")[0]) == np.sum(r < 2.0**k) > 0
     assert f"({r.size} of 200000)" in ax.get_title(loc="left")
+
+
+def test_dualarm_run_draws_its_report_without_reading_the_mcap(tmp_path, monkeypatch) -> None:
+    """`dualarm run` draws report.png from the sink it fed: reading run.mcap back fails here,
+    and the report is written all the same, with the run's step count in its title."""
+    import dualarm_sim.recording.report as report_module
+    import dualarm_sim.recording.report_data as report_data_module
+    from dualarm_sim.cli import main
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the MCAP was read back")
+
+    monkeypatch.setattr(report_data_module, "stream_run", refuse)
+    monkeypatch.setattr("dualarm_sim.recording.mcap_read.read_run", refuse)
+    drawn: list[ReportData] = []
+    write = report_module.write_report
+    monkeypatch.setattr(
+        report_module, "write_report", lambda d, *a, **k: (drawn.append(d), write(d, *a, **k))[1]
+    )
+    out = tmp_path / "run"
+    args = ["run", "pp_hold", "--set", "run.duration=0.2", "--out", str(out), "--rerun", "off"]
+    assert main([*args, "--quiet"]) == 0
+    png = out / "report.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    assert len(drawn) == 1 and drawn[0].n_steps == 201 and drawn[0].status == "completed"
