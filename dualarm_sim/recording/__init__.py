@@ -1,5 +1,5 @@
 """Recording: block buffer (`Recorder`), MCAP sink (the source of truth), Rerun sink (the look),
-replay of an MCAP into Rerun, and a static report (drawn from `ReportData`, bounded).
+replay of an MCAP into Rerun, and a static report.
 
 Flow: the runner declares a `RunHeader`, appends one float64 row per topic per step to a
 `Recorder`, which hands `Block`s to the sinks. `read_run` decodes the MCAP (also a killed run's).
@@ -10,8 +10,7 @@ from .mcap_read import RecordedRun, read_run
 from .mcap_sink import McapSink
 from .recorder import Recorder, Sink
 from .replay import ReplayResult, replay_to_rerun
-from .report import make_report, write_report
-from .report_data import ReportData
+from .report import make_report
 from .rerun_blueprint import build_blueprint
 from .rerun_sink import RerunSink
 
@@ -21,7 +20,6 @@ __all__ = [
     "RecordedRun",
     "Recorder",
     "ReplayResult",
-    "ReportData",
     "RerunSink",
     "RunHeader",
     "Sink",
@@ -30,5 +28,4 @@ __all__ = [
     "make_report",
     "read_run",
     "replay_to_rerun",
-    "write_report",
 ]
