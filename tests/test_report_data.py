@@ -251,3 +251,32 @@ def test_dualarm_run_draws_its_report_without_reading_the_mcap(tmp_path, monkeyp
     png = out / "report.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     assert len(drawn) == 1 and drawn[0].n_steps == 201 and drawn[0].status == "completed"
+
+
+def test_a_long_runs_picture_keeps_every_extreme(recorded) -> None:
+    """The 2.5-s run through 64 buckets (width 64, as a ~10-minute run through 2048): the
+    drawn lines reach exactly the series' true extremes, the residual dots the true largest
+    and smallest audited residual, and the setpoint jump is marked."""
+    _, out = recorded
+    rec = read_run(out / "run.mcap")
+    data = ReportData.from_mcap(out / "run.mcap", capacity=64)
+    assert data.envelope.width == 64
+    fig = draw_report(data, None)
+    axes = {ax.get_title(loc="left")[:12]: ax for ax in fig.get_axes() if ax.get_title(loc="left")}
+    V = rec.field("/monitor", "V")
+    line = next(
+        ln for ln in axes["Lyapunov fun"].get_lines() if ln.get_label().startswith("V - V_end")
+    )
+    y = line.get_ydata()
+    assert len(y) == 4 * data.envelope.n_buckets < rec.n_steps
+    assert y.min() == (V - V[-1]).min() and y.max() == (V - V[-1]).max()
+    force = rec.field("/control", "sensor_force")[:, 2]
+    fz = next(ln for ln in axes["sensed force"].get_lines() if ln.get_label() == "F_s z")
+    assert fz.get_ydata().min() == force.min() and fz.get_ydata().max() == force.max()
+    dots = next(ln for ln in axes["power-balanc"].get_lines() if ln.get_linestyle() == "None")
+    _, res_W = data.residual_dots()
+    true = _series(rec, RESIDUAL)
+    assert res_W.max() == np.nanmax(true) and res_W.min() == np.nanmin(true)
+    np.testing.assert_array_equal(dots.get_ydata(), res_W / data.audit_reference())
+    jumps = [ln for ln in axes["Lyapunov fun"].get_lines() if ln.get_label() == "setpoint jump"]
+    assert len(jumps) == 1 and jumps[0].get_xdata()[0] == pytest.approx(0.1, abs=2e-3)
