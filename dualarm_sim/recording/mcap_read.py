@@ -352,13 +352,13 @@ def stream_run(
             return 0
         return min(len(pending[t][0]) for t in names)
 
-    def on_message(channel_id: int, log_time: int, data: bytes) -> None:
+    def on_messages(channel_id: int, log_times: list[int], payloads: list[bytes]) -> None:
         topic = topic_of.get(channel_id)
         if topic is None:
             return  # /tf, /scene
         times, msgs = pending[topic]
-        times.append(log_time)
-        msgs.append(data)
+        times += log_times
+        msgs += payloads
         if len(times) >= block_rows and (n := ready()) >= block_rows:
             flush(n)
 
@@ -381,14 +381,14 @@ def stream_run(
     with path.open("rb") as f:
         try:
             for record in _top_level_records(f, total):
-                if isinstance(record, Chunk):  # the bulk: its messages decoded here, fast
-                    for item in _chunk_records(record):
-                        if isinstance(item, tuple):
-                            on_message(*item)
-                        else:
-                            on_record(item)
+                if isinstance(record, Chunk):  # the bulk: its messages sliced out here, fast
+                    records, messages = _chunk_contents(record)
+                    for item in records:  # channels come before their messages
+                        on_record(item)
+                    for channel_id, (times, payloads) in messages.items():
+                        on_messages(channel_id, times, payloads)
                 elif isinstance(record, Message):
-                    on_message(record.channel_id, record.log_time, record.data)
+                    on_messages(record.channel_id, [record.log_time], [record.data])
                 else:
                     on_record(record)
         except _NotARun:
@@ -405,6 +405,7 @@ def stream_run(
 
 MAGIC = b"\x89MCAP0\r\n"  # the first (and last) 8 bytes of an MCAP file
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_SIZE = struct.Struct("<Q")  # a record's length
 _PARSED: dict[int, Any] = {
     Opcode.HEADER: Header, Opcode.FOOTER: Footer, Opcode.SCHEMA: Schema,
     Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk, Opcode.ATTACHMENT: Attachment,
@@ -442,22 +443,33 @@ def _top_level_records(f: IO[bytes], total: int) -> Iterator[Any]:
             return
 
 
-def _chunk_records(chunk: Chunk) -> Iterator[tuple[int, int, bytes] | Channel | Schema]:
-    """The records of a chunk: messages as (channel id, log time [ns], payload), channels and
-    schemas as records. The mcap library's own chunk walk builds a Message object per message
-    (~20 us each, most of a read); this slices the decompressed bytes directly."""
+def _chunk_contents(
+    chunk: Chunk,
+) -> tuple[list[Channel | Schema], dict[int, tuple[list[int], list[bytes]]]]:
+    """A chunk's channel and schema records, and its messages per channel id: (log times [ns],
+    payloads), in file order. The mcap library's own chunk walk builds a Message object per
+    message (~20 us each, most of a read); this slices the decompressed bytes directly."""
     stream, length = get_chunk_data_stream(chunk)
     data = stream.read(length)
     view = memoryview(data)
-    pos, unpack_head = 0, _MESSAGE_HEAD.unpack_from
+    records: list[Channel | Schema] = []
+    messages: dict[int, tuple[list[int], list[bytes]]] = {}
+    pos, unpack_head, unpack_size = 0, _MESSAGE_HEAD.unpack_from, _SIZE.unpack_from
+    head = _MESSAGE_HEAD.size
+    message, channel, schema = int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
     while pos + 9 <= length:
         opcode = data[pos]
-        (size,) = struct.unpack_from("<Q", data, pos + 1)
+        (size,) = unpack_size(data, pos + 1)
         start, end = pos + 9, pos + 9 + size
-        if opcode == Opcode.MESSAGE:
+        if opcode == message:
             channel_id, _, log_time, _ = unpack_head(data, start)
-            yield channel_id, log_time, bytes(view[start + _MESSAGE_HEAD.size : end])
-        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            entry = messages.get(channel_id)
+            if entry is None:
+                entry = messages[channel_id] = ([], [])
+            entry[0].append(log_time)
+            entry[1].append(bytes(view[start + head : end]))
+        elif opcode in (channel, schema):
             inner = ReadDataStream(io.BytesIO(data[start:end]))
-            yield Channel.read(inner) if opcode == Opcode.CHANNEL else Schema.read(inner)
+            records.append(Channel.read(inner) if opcode == channel else Schema.read(inner))
         pos = end
+    return records, messages
