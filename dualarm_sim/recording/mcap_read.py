@@ -9,18 +9,22 @@ numpy decoder when they match it, else with google.protobuf dynamic messages bui
 
 from __future__ import annotations
 
+import io
 import json
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
-from .header import RunHeader, TopicLayout
+from .header import Block, RunHeader, TopicLayout
 from .mcap_sink import (
     ATTACH_MJB,
     ATTACH_XML,
@@ -266,3 +270,206 @@ def _header_from_records(
         topics=topics,
         body_names=tuple(json.loads(layout["body_names"])),
     )
+
+
+class BlockConsumer(Protocol):
+    """What `stream_run` feeds: the `Sink` protocol's first two calls."""
+
+    def open(self, header: RunHeader) -> None: ...
+
+    def write_block(self, block: Block) -> None: ...
+
+
+class _NotARun(ValueError):
+    """A file `stream_run` refuses (not a truncation to recover from)."""
+
+
+def stream_run(
+    path: str | Path, consumer: BlockConsumer, *, block_rows: int = 4096
+) -> tuple[bool, str | None]:
+    """Stream a run's MCAP into `consumer` in blocks of `block_rows` rows, in bounded memory
+    (the rows `read_run` returns, without holding them: one chunk and one block at a time).
+
+    The header is rebuilt from the metadata records and attachments (`McapSink` writes them
+    before any message) and handed to ``consumer.open`` before the first block. As in
+    `read_run`, an incomplete file (a killed run) is read up to its last complete record and
+    cut to the rows every topic has; body poses (/tf) are not fed (blocks carry none).
+
+    Returns:
+        (recovered: the file was incomplete, close status or None if the run never closed).
+
+    Raises:
+        ValueError: not a dualarm_sim run, or per-step messages out of time order.
+    """
+    path = Path(path)
+    total = path.stat().st_size
+    schemas: dict[int, Schema] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, bytes] = {}
+    topic_of: dict[int, str] = {}  # channel id -> per-step topic
+    schema_of: dict[str, int] = {}
+    pending: dict[str, tuple[list[int], list[bytes]]] = {}
+    header: list[RunHeader] = []  # the header, once opened
+    last_t = -(2**63)
+    complete = False
+
+    names: list[str] = []
+
+    def layout_topics() -> list[str]:
+        if not names:
+            if META_LAYOUT not in metadata:
+                raise _NotARun(f"{path}: no '{META_LAYOUT}' metadata record; not a dualarm_sim run")
+            names.extend(str(t) for t, _ in json.loads(metadata[META_LAYOUT]["topics"]))
+        return names
+
+    def flush(n: int) -> None:
+        nonlocal last_t
+        if not header:
+            header.append(_header_from_records(metadata, attachments))
+            consumer.open(header[0])
+        h = header[0]
+        if n == 0:
+            return
+        first = next(iter(h.topics))
+        t_ns = np.asarray(pending[first][0][:n], np.int64)
+        if n and (t_ns[0] <= last_t or np.any(np.diff(t_ns) <= 0)):
+            raise _NotARun(f"{path}: per-step messages are not in time order")
+        topics: dict[str, np.ndarray] = {}
+        for topic, layout in h.topics.items():
+            times, msgs = pending[topic]
+            if not np.array_equal(np.asarray(times[:n], np.int64), t_ns):
+                raise _NotARun(f"{path}: {topic} timestamps differ from the other topics")
+            topics[topic] = _decode_rows(msgs[:n], layout, schemas.get(schema_of[topic]))
+            del times[:n], msgs[:n]
+        last_t = int(t_ns[-1]) if n else last_t
+        pose = np.empty((0, len(h.body_names), 7))
+        consumer.write_block(Block(t_ns, topics, np.empty(0, np.int64), pose))
+
+    def ready() -> int:
+        """Rows every per-step topic has (0 until all their channels are known)."""
+        names = layout_topics()
+        if any(t not in pending for t in names):
+            return 0
+        return min(len(pending[t][0]) for t in names)
+
+    def on_messages(channel_id: int, log_times: list[int], payloads: list[bytes]) -> None:
+        topic = topic_of.get(channel_id)
+        if topic is None:
+            return  # /tf, /scene
+        times, msgs = pending[topic]
+        times += log_times
+        msgs += payloads
+        if len(times) >= block_rows and (n := ready()) >= block_rows:
+            flush(n)
+
+    def on_record(record: Any) -> None:
+        nonlocal complete
+        if isinstance(record, Channel):
+            if META_LAYOUT not in metadata or record.topic in layout_topics():
+                topic_of[record.id] = record.topic
+                schema_of[record.topic] = record.schema_id
+                pending.setdefault(record.topic, ([], []))
+        elif isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Attachment) and not header:
+            attachments[record.name] = bytes(record.data)
+        elif isinstance(record, Footer):
+            complete = True
+
+    with path.open("rb") as f:
+        try:
+            for record in _top_level_records(f, total):
+                if isinstance(record, Chunk):  # the bulk: its messages sliced out here, fast
+                    records, messages = _chunk_contents(record)
+                    for item in records:  # channels come before their messages
+                        on_record(item)
+                    for channel_id, (times, payloads) in messages.items():
+                        on_messages(channel_id, times, payloads)
+                elif isinstance(record, Message):
+                    on_messages(record.channel_id, [record.log_time], [record.data])
+                else:
+                    on_record(record)
+        except _NotARun:
+            raise
+        except (McapError, struct.error, ValueError, RuntimeError):
+            pass  # a truncated record: the file of a killed run, read up to here
+    for topic in layout_topics():
+        pending.setdefault(topic, ([], []))
+        schema_of.setdefault(topic, -1)
+    flush(ready())
+    close = metadata.get(META_CLOSE)
+    return not complete, close.get("status") if close else None
+
+
+MAGIC = b"\x89MCAP0\r\n"  # the first (and last) 8 bytes of an MCAP file
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_SIZE = struct.Struct("<Q")  # a record's length
+_PARSED: dict[int, Any] = {
+    Opcode.HEADER: Header, Opcode.FOOTER: Footer, Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk, Opcode.ATTACHMENT: Attachment,
+    Opcode.METADATA: Metadata,
+}  # fmt: skip
+"""Top-level records `stream_run` uses; the others (indexes, statistics) are skipped unread."""
+
+
+def _top_level_records(f: IO[bytes], total: int) -> Iterator[Any]:
+    """The top-level records of an MCAP file up to its footer, or up to the last complete one
+    (a killed writer's file: a record that reaches past the end of the file ends the walk).
+
+    Messages come back as `Message`, the rest as the mcap library's records; message indexes
+    (one per chunk, ~1 us per message to parse) and the summary's indexes are skipped."""
+    if f.read(len(MAGIC)) != MAGIC:
+        raise _NotARun(f"{getattr(f, 'name', 'file')}: no MCAP magic at its start")
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            return
+        opcode = head[0]
+        (length,) = struct.unpack_from("<Q", head, 1)
+        if length > total - f.tell():
+            return  # incomplete: a kill
+        if opcode == Opcode.MESSAGE:
+            yield Message.read(ReadDataStream(io.BytesIO(f.read(length))), length)
+            continue
+        cls = _PARSED.get(opcode)
+        if cls is None:
+            f.seek(length, io.SEEK_CUR)
+            continue
+        record = cls.read(ReadDataStream(io.BytesIO(f.read(length))))
+        yield record
+        if cls is Footer:
+            return
+
+
+def _chunk_contents(
+    chunk: Chunk,
+) -> tuple[list[Channel | Schema], dict[int, tuple[list[int], list[bytes]]]]:
+    """A chunk's channel and schema records, and its messages per channel id: (log times [ns],
+    payloads), in file order. The mcap library's own chunk walk builds a Message object per
+    message (~20 us each, most of a read); this slices the decompressed bytes directly."""
+    stream, length = get_chunk_data_stream(chunk)
+    data = stream.read(length)
+    view = memoryview(data)
+    records: list[Channel | Schema] = []
+    messages: dict[int, tuple[list[int], list[bytes]]] = {}
+    pos, unpack_head, unpack_size = 0, _MESSAGE_HEAD.unpack_from, _SIZE.unpack_from
+    head = _MESSAGE_HEAD.size
+    message, channel, schema = int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
+    while pos + 9 <= length:
+        opcode = data[pos]
+        (size,) = unpack_size(data, pos + 1)
+        start, end = pos + 9, pos + 9 + size
+        if opcode == message:
+            channel_id, _, log_time, _ = unpack_head(data, start)
+            entry = messages.get(channel_id)
+            if entry is None:
+                entry = messages[channel_id] = ([], [])
+            entry[0].append(log_time)
+            entry[1].append(bytes(view[start + head : end]))
+        elif opcode in (channel, schema):
+            inner = ReadDataStream(io.BytesIO(data[start:end]))
+            records.append(Channel.read(inner) if opcode == channel else Schema.read(inner))
+        pos = end
+    return records, messages
