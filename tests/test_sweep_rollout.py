@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from dualarm_sim.paths import MODELS_DIR
 from dualarm_sim.runner import run
 from dualarm_sim.scenario import load_scenario
 from dualarm_sim.sweep import SweepSpec, plan_sweep, read_table, rollout, run_sweep
@@ -21,34 +22,107 @@ def _text(summary: dict) -> str:
     return json.dumps({k: v for k, v in summary.items() if k != "wall_time_s"})
 
 
-def test_rollout_summaries_equal_runs_one_by_one(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Three gains (one model each, one rollout, 2 threads), PF on implicitfast and a diverging
-    point, rolled out; a sampled point with delay (its logged held sample, /control's
-    sensor_wrench_seen, is the runner's) and a point with a setpoint step are not rollable
-    and run by the runner; all equal runs one by one."""
+def _limited_arm(tmp: Path) -> Path:
+    """The UR5e with wrist 3 limited to [1.45, 1.6] rad (home 1.5708), as in
+    tests/test_joint_constraints.py."""
+    text = (MODELS_DIR / "ur5e.xml").read_text()
+    old = '<joint name="wrist_3" class="size1"/>'
+    assert old in text
+    arm = tmp / "limited.xml"
+    arm.write_text(text.replace(old, '<joint name="wrist_3" class="size1" range="1.45 1.6"/>'))
+    return arm
+
+
+def _compare(scenarios: list, monkeypatch: pytest.MonkeyPatch, expect_runner: list[str]) -> list:
+    """Roll the scenarios out on 2 threads; each summary must equal runner.run's (all keys but
+    wall_time_s, as JSON text: exact, NaN included). Returns the rolled-out summaries."""
+    by_runner: list[str] = []
+    real = rollout._by_runner
+    monkeypatch.setattr(rollout, "_by_runner", lambda s: (by_runner.append(s.name), real(s))[1])
+    got = rollout.roll_out(scenarios, nthread=2)
+    assert by_runner == expect_runner
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (s, g) in enumerate(zip(scenarios, got, strict=True)):
+            expected = run(s, out_dir=Path(tmp) / str(i)).summary
+            assert _text(g) == _text(expected), s.name
+    return got
+
+
+def test_rollout_summaries_equal_runs_one_by_one(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Three gains (one model each, one batch, 2 threads), PF on implicitfast, a diverging
+    point and a follower that runs into a joint limit (constraint rows across a chunk end:
+    the warm start persists) are rolled out; a point with joint friction is not (its rows
+    carry no constraint force) and runs by the runner; all equal runs one by one."""
     scenarios = [
         load_scenario("pp_hold", [COMPILED, "run.duration=0.3", f"controller.kp={kp}"])
         for kp in (500.0, 1000.0, 2000.0)
     ]
     scenarios += [
-        load_scenario("sampled_delay", [COMPILED, "run.duration=0.1"]),
         load_scenario("pf_hold", [COMPILED, "run.duration=0.2", 'model.integrator="implicitfast"']),
         load_scenario(
             "pp_hold", [COMPILED, "run.duration=1.0", "testing.joint_power_injection=50"]
         ),
-        load_scenario("pp_step", [COMPILED, "run.duration=1.02"]),
+        load_scenario(
+            "pp_hold",
+            [
+                COMPILED,
+                f"model.follower_arm={_limited_arm(tmp_path)}",
+                "run.duration=0.6",
+                "initial.follower_qvel=[0,0,0,0,0,4]",
+            ],
+        ),
+        load_scenario("pp_hold", [COMPILED, "run.duration=0.1", "model.joint_frictionloss=0.2"]),
     ]
-    by_runner: list[str] = []
-    real = rollout._by_runner
-    monkeypatch.setattr(rollout, "_by_runner", lambda s: (by_runner.append(s.name), real(s))[1])
-    got = rollout.roll_out(scenarios, nthread=2)
-    assert by_runner == ["sampled_delay", "pp_step"]  # the rest, diverging one too, rolled out
-    assert got[5]["status"] == "diverged" and got[0]["status"] == "completed"
-    with tempfile.TemporaryDirectory() as tmp:
-        for i, (s, g) in enumerate(zip(scenarios, got, strict=True)):
-            expected = run(s, out_dir=Path(tmp) / str(i)).summary
-            assert _text(g) == _text(expected), s.name
+    got = _compare(scenarios, monkeypatch, expect_runner=["pp_hold"])
+    assert got[4]["status"] == "diverged" and got[0]["status"] == "completed"
     assert _text(got[0]) != _text(got[1])  # the gains matter
+
+
+def test_rollout_of_setpoint_steps_equals_runs_one_by_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Setpoint schedules: a pose step at 1 s (PP) and a force step at 1.5 s (PF) with a pose
+    step at 1 s, rolled out in chunks split at each segment start, where the new setpoint is
+    written into the plugin state; equal runs one by one, the jumps booked."""
+    scenarios = [
+        load_scenario("pp_step", [COMPILED, "run.duration=1.02"]),
+        load_scenario("pf_force_step", [COMPILED, "run.duration=1.52"]),
+    ]
+    got = _compare(scenarios, monkeypatch, expect_runner=[])
+    assert [len(g["setpoint_jumps"]) for g in got] == [1, 1]
+
+
+def test_rollout_of_a_load_path_equals_runs_one_by_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A load path (the plugin carries the setpoint along it): the tracking figures fed block
+    by block from the rolled-out rows equal the runner's; the targets move from 1 s on."""
+    scenarios = [load_scenario("pp_transport", [COMPILED, "run.duration=1.1"])]
+    got = _compare(scenarios, monkeypatch, expect_runner=[])
+    assert got[0]["tracking"]["path_error_peak_m"] is not None
+
+
+def test_rollout_of_sampled_points_equals_runs_one_by_one(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Sampled mode (the digital controller's hold, delay queue and sensor chain live in the
+    plugin state): a delayed 500 Hz controller over more than one hand-over, a noisy filtered
+    late sensor, and a sampled follower at a joint limit (its constraint force takes the held
+    torque from the live plugin state at each hand-over, as the runner's does)."""
+    scenarios = [
+        load_scenario("sampled_delay", [COMPILED, "run.duration=0.3"]),
+        load_scenario("realistic_sensor", [COMPILED, "run.duration=0.1"]),
+        load_scenario(
+            "pp_hold",
+            [
+                COMPILED,
+                f"model.follower_arm={_limited_arm(tmp_path)}",
+                "run.duration=0.6",
+                "initial.follower_qvel=[0,0,0,0,0,4]",
+                'controller.mode="sampled"',
+            ],
+        ),
+    ]
+    got = _compare(scenarios, monkeypatch, expect_runner=[])
+    assert all(g["mode"] == "sampled" for g in got)
 
 
 def _rows(sweep_dir: Path) -> list[dict[str, str]]:

@@ -237,7 +237,7 @@ def add_sweep_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-points", type=int, metavar="K", help="stop after K new points")
     p.add_argument(
         "--rollout-threads", type=int, metavar="T",
-        help="step compiled-backend points in groups with mujoco.rollout on T threads per "
+        help="step compiled-backend points in groups with mujoco.batch on T threads per "
         "worker (default: cores / workers; 0 = one runner.run per point)",
     )  # fmt: skip
     p.add_argument(

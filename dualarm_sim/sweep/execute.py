@@ -471,7 +471,7 @@ def _run_inline(tasks: list[Task], threads: int = 0) -> Results:
 
 
 def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]]:
-    """`run_point`'s rows for a group of points, their physics as one rollout
+    """`run_point`'s rows for a group of points, their physics as one batch
     on ``nthread`` threads: the same columns and error handling, point by point."""
     from dualarm_sim.build import setup_run
     from dualarm_sim.sweep.rollout import roll_out_setups
@@ -609,7 +609,7 @@ def run_sweep(
 
     ``workers``: local processes (default: every usable core; 0 = this process); with
     ``scheduler`` (a Dask scheduler address, or "local") the points go to that cluster.
-    ``rollout_threads``: local points are stepped in groups by `mujoco.rollout` on this many
+    ``rollout_threads``: local points are stepped in groups by `mujoco.batch` on this many
     threads per worker (sweep/rollout.py; default: the cores per worker; 0 = one
     `runner.run` per point). ``max_points``: stop after that many new points (the rest stay
     missing: a way to split a sweep, and the tests' interruption).

@@ -1,42 +1,64 @@
-"""Sweep points at engine speed: many points stepped by `mujoco.rollout` threads, no Python
-per step, then each point's summary computed from the rolled-out monitor rows.
+"""Sweep points at engine speed: many points stepped by `mujoco.batch` threads, no Python
+per step, then each point's summary computed from the stepped monitor rows.
 
 A point can be rolled out when its law runs inside the step (compiled backend) and its
-setpoint never changes (one reference segment: the runner rewrites the plugin's setpoint at
-segment boundaries, which a rollout cannot). Each group of points is one rollout call over
-a model list (one model per point: the law plugin re-reads its configuration per model) from
-each point's own initial MjData (`build.setup_run`). The monitor sensor's rows (state k's
-after step k, monitor/in_step.py) feed `EnergyMonitor.observe_rows`; the last state is
-evaluated once more on a scratch MjData, and the verdict and summary are the runner's own
-functions, so a rolled-out point's summary equals `runner.run`'s bit for bit (but
-``wall_time_s``: the group's rollout time shared equally, plus the point's own monitor
-work). Divergence is found in the rows as `runner.divergence` finds it step by step; a
-group in which MuJoCo raised any warning (which the runner would see at its step, and
-which may reset the data) is re-run point by point with `runner.run`, as is any point that
-cannot be rolled out.
+monitor reads the monitor sensor (no joint friction loss: the rows carry no constraint
+force, so the runner observes such models on the Python path). Every execution mode is
+rolled out: continuous or sampled (the digital controller, its hold and delay queue, lives in
+the plugin state), one setpoint or a schedule of segments, fixed targets or a load path (the
+plugin carries the setpoint along it itself).
 
-Memory: one group holds its points' rows, nthread x n_steps x dim float64 (dim ~ 400 numbers
-for the two UR5e scene: ~3 MB per simulated second per point at 1 ms).
+A group of points is one persistent `mujoco.batch.Batch` (one model per point: the law
+plugin re-reads its configuration per model; one MjData per point, so the integration state,
+warm start included, persists between calls) started from each point's initial MjData
+(`build.setup_run`). It is stepped in chunks whose ends are (a) the runner's hand-over
+boundaries (every `BUFFER_ROWS` steps, monitor/in_step.py), (b) each point's segment starts
+k_j = t_j / h, before which the segment's setpoint is written into the point's plugin state
+(as `CompiledStepper.step` writes it before step k_j), and (c) each point's last step. After
+each chunk the recorded monitor-sensor rows (row k = state k, read in step k) go to the
+point's bounded `EnergyMonitor` through `observe_rows` in the runner's hand-overs (the same
+rows, the same live plugin state, the same `ready` calls), and the audit statistics and a
+load path's `TrackingRecord` are fed as the runner's ``emit`` feeds them. The last state is
+evaluated on a scratch MjData from the point's own data (`final_row`), and the verdict and
+summary are the runner's functions (`runner.monitor_for`, `runner.conclude`), so a rolled-out
+point's summary equals `runner.run`'s bit for bit but ``wall_time_s`` (the group's stepping
+time shared equally, plus the point's own monitor work).
+
+Divergence is found in the recorded state after each step as `runner.divergence` finds it;
+a point whose MuJoCo warning counters rose (which the runner sees at its step, and after
+which MuJoCo resets the data) in the chunk it diverged in or before is re-run with
+`runner.run`, as is a point that cannot be rolled out or whose simulation raised an error.
+
+Memory per group, bounded in run length: per point one MjData (~0.1 MB), the monitor's bounded
+window (~1 MB), and one chunk of records, BUFFER_ROWS x (nsensordata + plugin state + nq + nv)
+float64 (~1.4 MB for the two UR5e scene); groups hold POINTS_PER_THREAD x threads points.
 """
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Sequence
 from typing import Any, TypeVar
 
 import mujoco
 import numpy as np
-from mujoco import rollout
+from mujoco import batch
 
 from dualarm_sim.build import RunSetup, setup_run
-from dualarm_sim.monitor.in_step import final_row
+from dualarm_sim.monitor.in_step import BUFFER_ROWS, final_row
+from dualarm_sim.monitor.lyapunov import LyapunovForm
+from dualarm_sim.monitor.statistics import AuditStatistics
+from dualarm_sim.monitor.tracking import TrackingRecord
+from dualarm_sim.monitor.verdict import audit_statistics
+from dualarm_sim.native.backend import CompiledStepper
 from dualarm_sim.native.monitor_mjcf import SensorLayout
-from dualarm_sim.runner import QVEL_RUNAWAY, conclude, divergence, monitor_for, run
+from dualarm_sim.runner import QVEL_RUNAWAY, _sampling, conclude, monitor_for, run
 from dualarm_sim.scenario import Scenario
 
-STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-POINTS_PER_THREAD = 2  # points per rollout thread in one group (memory: module docstring)
+STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # a Batch row: physics, inputs, warm start
+RECORD = ("sensordata", "plugin_state", "qpos", "qvel")  # after every step
+POINTS_PER_THREAD = 2  # points per stepping thread in one group (memory: module docstring)
 T = TypeVar("T")
 
 
@@ -47,12 +69,10 @@ def groups(items: list[T], threads: int, workers: int) -> list[list[T]]:
 
 
 def can_roll_out(setup: RunSetup) -> bool:
-    """The point's whole closed loop is inside mj_step: compiled law, one setpoint."""
+    """The point's whole closed loop is inside mj_step and its monitor reads the sensor rows."""
     return (
         setup.backend == "compiled"
-        and setup.stepper.mode == "continuous"  # sampled: the runner logs the held sample
-        and len(setup.controller.references.times) == 1
-        and not setup.controller.references.path  # moving targets: python backend anyway
+        and isinstance(setup.stepper, CompiledStepper)
         and not setup.scene.model.dof_frictionloss.any()  # no constraint force in the rows
         and SensorLayout.of(setup.scene.model) is not None
     )
@@ -64,7 +84,7 @@ def _by_runner(scenario: Scenario) -> dict[str, Any]:
 
 
 def roll_out(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]]:
-    """Summaries of the points (`runner.run`'s), stepped as one rollout over ``nthread``
+    """Summaries of the points (`runner.run`'s), stepped as one batch over ``nthread``
     threads where they can be (ScenarioError from a point's build propagates)."""
     return roll_out_setups([setup_run(s) for s in scenarios], nthread)
 
@@ -72,9 +92,10 @@ def roll_out(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]
 def roll_out_setups(setups: Sequence[RunSetup], nthread: int) -> list[dict[str, Any]]:
     """`roll_out` of points already built (each setup is stepped at most once)."""
     out: list[dict[str, Any] | None] = [None] * len(setups)
-    batch = [i for i, s in enumerate(setups) if can_roll_out(s) and s.n_steps >= 1]
-    if batch:
-        for i, summary in zip(batch, _roll_out([setups[i] for i in batch], nthread), strict=True):
+    batch_ids = [i for i, s in enumerate(setups) if can_roll_out(s) and s.n_steps >= 1]
+    if batch_ids:
+        rolled = _roll_out([setups[i] for i in batch_ids], nthread)
+        for i, summary in zip(batch_ids, rolled, strict=True):
             out[i] = summary
     return [
         _by_runner(setups[i].scenario) if summary is None else summary
@@ -82,76 +103,223 @@ def roll_out_setups(setups: Sequence[RunSetup], nthread: int) -> list[dict[str, 
     ]
 
 
+class _Point:
+    """One point's replay of the runner's monitor feed from batch records (`runner.run`'s
+    observe / flush / emit / finish sequence, monitor/in_step.py's hand-overs)."""
+
+    def __init__(self, setup: RunSetup) -> None:
+        assert isinstance(setup.stepper, CompiledStepper)  # can_roll_out
+        self.setup, self.stepper = setup, setup.stepper
+        m = setup.scene.model
+        self.model, self.h = m, float(m.opt.timestep)
+        layout = SensorLayout.of(m)
+        assert layout is not None  # can_roll_out
+        self.layout = layout
+        self.rows = slice(layout.adr, layout.adr + layout.dim)
+        self.form: LyapunovForm
+        self.form, self.monitor = monitor_for(setup, keep_series=False)
+        self.sampled = self.monitor.sampled
+        self.stats: AuditStatistics = audit_statistics(
+            setup.scenario.model.integrator, self.h, n_planned=setup.n_steps + 1,
+            sampling=_sampling(setup),
+        )  # fmt: skip
+        path = setup.controller.references.path
+        self.track = (
+            None if path is None else TrackingRecord(path, setup.home.p_1, setup.home.R_1, self.h)
+        )
+        refs = setup.controller.references
+        # steps before which the runner's stepper writes a setpoint: 0, then each new segment
+        k = np.arange(setup.n_steps)
+        seg = refs.index_at(k * self.h)
+        self.writes = {0: int(seg[0]) if len(seg) else 0}
+        for j in np.flatnonzero(np.diff(seg)) + 1:
+            self.writes[int(j)] = int(seg[j])
+        self.live = mujoco.MjData(m)  # the runner's live data at each hand-over: plugin state
+        if self.sampled:  # where the held sample sits in the plugin state (stepper.seen)
+            self.live.plugin_state[:] = np.arange(len(self.live.plugin_state))
+            self.seen_at = self.stepper.seen(self.live).astype(int)
+        self.buffer: list[np.ndarray] = []  # rows not handed over, states k0 ..
+        self.seen: list[np.ndarray] = []  # their held samples (sampled mode)
+        self.k0 = 0
+        self.steps = 0  # steps taken and checked
+        self.status = "completed"
+        self.reason: str | None = None
+        self.diverged_at: float | None = None
+        self.q_final: np.ndarray | None = None
+        self.done = False
+        self.work = 0.0  # [s] this point's monitor work
+
+    def initial_state(self) -> np.ndarray:
+        """The integration state of step 0's start: the initial data with step 0's setpoint
+        written (as `CompiledStepper.step` writes it at k = 0)."""
+        s = self.setup
+        sp = s.controller.references.setpoints[self.writes[0]]
+        s.controller.set_time(0.0)
+        self.stepper.write_setpoint(s.data, sp)
+        x = np.zeros(mujoco.mj_stateSize(self.model, STATE_SPEC))
+        mujoco.mj_getState(self.model, s.data, x, STATE_SPEC)
+        return x
+
+    def write_before(self, k: int, plugin_state: np.ndarray) -> None:
+        """Before step k: the new segment's setpoint into ``plugin_state`` (the point's row)."""
+        if k == 0 or k not in self.writes:
+            return
+        s = self.setup
+        s.controller.set_time(k * self.h)
+        self.live.plugin_state[:] = plugin_state
+        self.stepper.write_setpoint(self.live, s.controller.references.setpoints[self.writes[k]])
+        plugin_state[:] = self.live.plugin_state
+
+    def take(self, k0: int, rec: dict[str, np.ndarray], i: int, n: int) -> None:
+        """Steps k0 .. k0 + n - 1 of this point, from row i of the chunk's records."""
+        t0 = time.perf_counter()
+        qpos, qvel = rec["qpos"][i, :n], rec["qvel"][i, :n]
+        speed = np.max(np.abs(qvel), axis=1)
+        bad = ~(np.isfinite(speed) & np.isfinite(np.sum(qpos, axis=1))) | (speed > QVEL_RUNAWAY)
+        stop = int(np.argmax(bad)) if bad.any() else n  # the diverging step (local), or n
+        rows, ps = rec["sensordata"][i, :n, self.rows], rec["plugin_state"][i, :n]
+        for j in range(stop):  # normal steps: state k0 + j's row, hand-over when full
+            self.buffer.append(rows[j])
+            if self.sampled:
+                self.seen.append(ps[j, self.seen_at])
+            if len(self.buffer) == BUFFER_ROWS:
+                self._hand_over(ps[j])
+                self._emit()
+        self.steps = k0 + stop
+        if stop < n:  # diverged at step k0 + stop: its pre-step row, no final state
+            k = k0 + stop
+            self.steps = k + 1
+            self.status, self.diverged_at = "diverged", self.steps * self.h
+            self.reason = _why(speed[stop], qpos[stop])
+            self.q_final = qpos[stop].copy()
+            self._hand_over(ps[stop])
+            self.buffer.append(rows[stop])
+            if self.sampled:
+                self.seen.append(ps[stop, self.seen_at])
+            self._hand_over(ps[stop])
+            self.done = True
+        self.work += time.perf_counter() - t0
+
+    def _hand_over(self, plugin_state: np.ndarray) -> None:
+        """The buffered rows to the monitor, with the live plugin state (`InStepObserver`)."""
+        if not self.buffer:
+            return
+        self.live.plugin_state[:] = plugin_state
+        k, n = self.k0, len(self.buffer)
+        self.monitor.observe_rows(np.array(self.buffer), k, self.layout, self.live)
+        if self.sampled:  # the runner's flush_seen: every observed state's held sample
+            self.monitor.seen[self.monitor.local(range(k, k + n))] = self.seen
+            self.seen = []
+        self.buffer, self.k0 = [], k + n
+
+    def _emit(self) -> None:
+        """The runner's ``emit`` without sinks: statistics and tracking of the final rows."""
+        monitor = self.monitor
+        rows = monitor.ready()
+        if not len(rows):
+            return
+        sl = monitor.local(rows)
+        fields = {name: v[sl] for name, v in monitor.fields.items()}
+        self.stats.feed(
+            fields, monitor.audited[sl], monitor.speed[sl], monitor.p[sl], monitor.saturated[sl]
+        )
+        if self.track is not None:
+            F_s, R = monitor.F_s[sl], monitor.R[sl]
+            internal = np.sum(F_s[:, :3] * R[:, 0, :, 2], axis=1)  # as runner.run's emit
+            self.track.add(monitor.t[sl], monitor.p[sl, 0], R[:, 0], internal)
+
+    def finish(self, data: mujoco.MjData | None, share: float) -> dict[str, Any]:
+        """The summary after the last step; ``data``: the point's data after it (completed)."""
+        t0 = time.perf_counter()
+        monitor = self.monitor
+        if self.status == "completed":
+            assert data is not None
+            self._hand_over(data.plugin_state)
+            scratch = mujoco.MjData(self.model)
+            last = final_row(self.model, scratch, data, self.layout)
+            monitor.observe_rows(last[None], self.steps, self.layout, data)
+            self.q_final = data.qpos.copy()
+        steps = self.steps
+        if self.sampled and steps and steps < monitor.n_observed:  # as the runner's finish
+            r = steps - monitor.base
+            monitor.seen[r] = monitor.seen[r - 1]
+        monitor.finish()
+        self._emit()
+        assert self.q_final is not None
+        wall = share + self.work + time.perf_counter() - t0
+        _, summary = conclude(
+            self.setup, monitor, self.form, self.status, self.reason, self.diverged_at, steps,
+            wall, self.q_final, monitor.seen if self.sampled else None, stats=self.stats,
+            track=self.track,
+        )  # fmt: skip
+        return summary
+
+
+def _why(speed: float, qpos: np.ndarray) -> str:
+    """`runner.divergence`'s reason for a state without MuJoCo warnings."""
+    if not (np.isfinite(speed) and np.isfinite(qpos.sum())):
+        return "non-finite state"
+    return f"runaway joint speed > {QVEL_RUNAWAY} rad/s"
+
+
 def _roll_out(setups: list[RunSetup], nthread: int) -> list[dict[str, Any] | None]:
-    """One rollout call for setups of one model signature; None for a point to re-run."""
+    """One batch for setups of one model signature; None for a point to re-run."""
     models = [s.scene.model for s in setups]
     m0 = models[0]
     sizes = {(m.nq, m.nv, m.nu, m.nsensordata, mujoco.mj_stateSize(m, STATE_SPEC)) for m in models}
-    if len(sizes) != 1:  # rollout needs one size signature: run them one signature each
+    if len(sizes) != 1:  # a batch needs one data layout: one batch per signature
         return [_roll_out([s], nthread)[0] for s in setups]
-    nstep = max(s.n_steps for s in setups)
-    states = np.zeros((len(setups), mujoco.mj_stateSize(m0, STATE_SPEC)))
-    for i, s in enumerate(setups):
-        assert hasattr(s.stepper, "write_setpoint")  # a CompiledStepper (can_roll_out)
-        s.stepper.write_setpoint(s.data, s.controller.setpoint)  # as its step 0 does
-        mujoco.mj_getState(s.scene.model, s.data, states[i], STATE_SPEC)
-    datas = [mujoco.MjData(m0) for _ in range(max(1, min(nthread, len(setups))))]
-    t0 = time.perf_counter()
-    state, sensordata = rollout.rollout(
-        models,
-        datas,
-        states,
-        control=np.array([s.data.ctrl for s in setups])[:, None, :],
-        initial_warmstart=np.array([s.data.qacc_warmstart for s in setups]),
-        nstep=nstep,
+    points = [_Point(s) for s in setups]
+    b = batch.Batch(
+        m0, nsim=len(points), nthread=max(1, min(nthread, len(points))), persistent=True
     )
-    share = (time.perf_counter() - t0) / len(setups)
-    if any(d.warning.number.any() for d in datas):
-        return [None] * len(setups)  # the runner sees each warning at its step
-    return [_summarise(s, state[i], sensordata[i], states[i], share) for i, s in enumerate(setups)]
+    b.set_models(models)
+    b.state[:] = np.array([p.initial_state() for p in points])
+    plugin_state = b.bind("plugin_state")
+    ends = {s.n_steps for s in setups}
+    nstep = max(ends)
+    marks = set(range(0, nstep, BUFFER_ROWS)) | ends
+    for p in points:
+        marks |= set(p.writes)
+    cuts = sorted(c for c in marks if c <= nstep)
+    stepping = 0.0
+    warned = np.zeros(len(points), dtype=bool)
+    for a, c in itertools.pairwise(cuts):
+        ids = [i for i, p in enumerate(points) if not p.done and a < p.setup.n_steps]
+        if not ids:
+            break
+        for i in ids:
+            if a in points[i].writes:
+                row = plugin_state[i].copy()
+                points[i].write_before(a, row)
+                plugin_state[i] = row
+        before = b.warning[ids, :, 1].copy()
+        t0 = time.perf_counter()
+        try:
+            rec = b.rollout(c - a, record=list(RECORD), ids=ids)
+        except batch.SimulationError:  # MuJoCo raised an error: the runner says where
+            return [None] * len(points)
+        stepping += time.perf_counter() - t0
+        rose = np.any(b.warning[ids, :, 1] != before, axis=1)
+        for r, i in enumerate(ids):
+            p = points[i]
+            if rose[r]:  # the runner stops at the warning's step: re-run it there
+                warned[i], p.done = True, True
+                continue
+            p.take(a, rec, r, min(c, p.setup.n_steps) - a)
+            if p.steps == p.setup.n_steps:
+                p.done = True
+    return _finish(points, b, warned, stepping)
 
 
-def _summarise(
-    setup: RunSetup, state: np.ndarray, rows: np.ndarray, x0: np.ndarray, wall: float
-) -> dict[str, Any]:
-    """The point's summary from its rollout: state (nstep, nstate) after each step, rows
-    (nstep, nsensordata) the monitor sensor's (row k = state k)."""
-    t0 = time.perf_counter()
-    m = setup.scene.model
-    layout = SensorLayout.of(m)
-    assert layout is not None
-    n = setup.n_steps
-    rows = rows[:n, layout.adr : layout.adr + layout.dim]
-    a, b = mujoco.MjData(m), mujoco.MjData(m)
-    # The state after step n (never the start of a step): its row from a scratch evaluation,
-    # with the actuator force of step n - 1's first forward pass.
-    mujoco.mj_setState(m, a, state[n - 2] if n >= 2 else x0, STATE_SPEC)
-    mujoco.mj_forward(m, a)
-    mujoco.mj_setState(m, b, state[n - 1], STATE_SPEC)
-    b.actuator_force[:] = a.actuator_force
-    last = final_row(m, a, b, layout)
-    qv = layout.fields["qvel"]
-    post = np.concatenate([rows[1:], last[None]])  # state after step j = 1..n
-    speed = np.max(np.abs(post[:, qv]), axis=1)
-    qsum = np.sum(post[:, layout.fields["qpos"]], axis=1)
-    bad = ~(np.isfinite(speed) & np.isfinite(qsum)) | (speed > QVEL_RUNAWAY)
-    status, reason, diverged_at, steps = "completed", None, None, n
-    q_final = b.qpos.copy()
-    h = float(m.opt.timestep)
-    if bad.any():
-        steps = int(np.argmax(bad)) + 1
-        a.qpos[:] = post[steps - 1, layout.fields["qpos"]]
-        a.qvel[:] = post[steps - 1, qv]
-        a.warning.number[:] = 0
-        reason = divergence(a)
-        status, diverged_at, q_final = "diverged", steps * h, a.qpos.copy()
-    # the whole series (keep_series): the rows arrive at once, not a block at a time
-    form, monitor = monitor_for(setup, keep_series=True)
-    monitor.observe_rows(rows[:steps], 0, layout)
-    if status == "completed":
-        monitor.observe_rows(last[None], n, layout)
-    monitor.finish()
-    monitor.ready()
-    wall += time.perf_counter() - t0
-    _, summary = conclude(setup, monitor, form, status, reason, diverged_at, steps, wall, q_final)
-    return summary
+def _finish(
+    points: list[_Point], b: batch.Batch, warned: np.ndarray, stepping: float
+) -> list[dict[str, Any] | None]:
+    share = stepping / len(points)
+    out: list[dict[str, Any] | None] = []
+    for i, p in enumerate(points):
+        if warned[i] or not p.done:
+            out.append(None)
+            continue
+        out.append(p.finish(b.get_data(i) if p.status == "completed" else None, share))
+    return out
