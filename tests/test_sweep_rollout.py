@@ -8,6 +8,7 @@ import json
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dualarm_sim.paths import MODELS_DIR
@@ -144,3 +145,23 @@ def test_sweep_on_rollout_threads_equals_one_run_per_point(tmp_path: Path) -> No
     assert a.complete and b.complete
     assert a.n_steps_new == b.n_steps_new == 3 * 200  # 3 points x 0.2 s at 1 ms
     assert _rows(tmp_path / "rollout") == _rows(tmp_path / "runner")
+
+
+def test_linearisation_of_a_rolled_out_setup_equals_a_fresh_one() -> None:
+    """The sweep linearises each rolled-out point on its own setup (sweep/execute.py: no second
+    build): after the batch moved its controller's setpoint and wrote its plugin state, the
+    matrix and spectral radius equal a fresh linearisation's, bit for bit (continuous with a
+    setpoint step, and sampled with delay)."""
+    from dualarm_sim.build import setup_run
+    from dualarm_sim.linearize import linearize
+
+    scenarios = [
+        load_scenario("pp_step", [COMPILED, "run.duration=1.01"]),
+        load_scenario("sampled_delay", [COMPILED, "run.duration=0.05"]),
+    ]
+    setups = [setup_run(s) for s in scenarios]
+    rollout.roll_out_setups(setups, nthread=2)
+    for s, setup in zip(scenarios, setups, strict=True):
+        a, b = linearize(s, setup=setup), linearize(s)
+        assert np.array_equal(a.A, b.A), s.name
+        assert a.spectral_radius == b.spectral_radius and a.verdict == b.verdict

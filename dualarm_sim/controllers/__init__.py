@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from importlib.metadata import EntryPoint, entry_points
 
 from dualarm_sim.controllers.base import Controller
@@ -18,8 +19,18 @@ class UnknownControllerError(DualArmError, LookupError):
         super().__init__("controller.strategy", message)
 
 
+# The entry-point scan reads every installed distribution's metadata (~3-15 ms), and every
+# setup_run asks (a sweep: once per point): kept per (lookup function, sys.path), so a
+# distribution added to sys.path (or a patched lookup) is seen at the next call.
+_cache: dict[tuple[object, tuple[str, ...]], dict[str, EntryPoint]] = {}
+
+
 def _registered() -> dict[str, EntryPoint]:
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    key = (entry_points, tuple(sys.path))
+    if key not in _cache:
+        _cache.clear()
+        _cache[key] = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    return _cache[key]
 
 
 def _load(ep: EntryPoint) -> type[Controller]:

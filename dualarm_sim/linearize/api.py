@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from dualarm_sim.build import setup_run
+from dualarm_sim.build import RunSetup, setup_run
 from dualarm_sim.controllers.execution import SampledStepper, control_callback, queue_length
 from dualarm_sim.linearize.equilibrium import _rest_data, find_equilibrium
 from dualarm_sim.linearize.jacobians import (
@@ -53,6 +53,7 @@ def linearize(
     *,
     cross_check: bool | None = None,
     eps: float = FD_EPS,
+    setup: RunSetup | None = None,
 ) -> Linearization:
     """Linearise a scenario's closed loop at its final-setpoint equilibrium.
 
@@ -60,13 +61,18 @@ def linearize(
     ``cross_check``: also compute A independently (continuous: own step FD vs
     mjd_transitionFD; sampled: the semi-analytic augmented matrix of the python reference vs
     the FD of the scenario's own period map); None = True.
+    ``setup``: ``setup_run(scenario)`` already built by the caller (a sweep point's), used
+    instead of a new one when the scenario has no sensor noise (`mean_loop` is the scenario
+    itself); its controller is left at the final setpoint. Its data is not read but for ``act``.
     Raises ScenarioError for a scenario that cannot run.
     """
     t0 = time.perf_counter()
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario, overrides)
-    scenario = mean_loop(scenario)
-    setup = setup_run(scenario)
+    mean = mean_loop(scenario)
+    if setup is None or mean is not scenario:
+        setup = setup_run(mean)
+    scenario = mean
     model = setup.scene.model
     h = float(model.opt.timestep)
     eq = find_equilibrium(setup)
@@ -74,7 +80,8 @@ def linearize(
     check, check_method = None, None
     if setup.stepper.mode == "continuous":
         P, D = 1, 0
-        with control_callback(setup.controller):
+        # the compiled law is inside mj_step: a Python callback would only recompute it
+        with control_callback(setup.controller if setup.backend == "python" else None):
             if _is_rk4(model):
                 method = "step-FD"
                 A = step_jacobians_fd(model, base, eps)[0]

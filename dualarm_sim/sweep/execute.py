@@ -49,6 +49,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import importlib.util
+import inspect
 import io
 import json
 import os
@@ -244,7 +245,7 @@ _NOT_LOADED = object()
 _linearize: Any = _NOT_LOADED
 
 
-def _linearizer() -> Callable[[Scenario], Any] | None:
+def _linearizer() -> Callable[..., Any] | None:
     """`dualarm_sim.linearize.linearize`, imported once per process; None if absent."""
     global _linearize
     if _linearize is _NOT_LOADED:
@@ -295,12 +296,16 @@ def pool_worker_init() -> None:
     watchdog.start()
 
 
-def _add_linearization(row: dict[str, Any], scenario: Scenario, errors: list[str]) -> None:
-    """The point's spectral radius and linearised verdict into ``row`` (or why not)."""
+def _add_linearization(
+    row: dict[str, Any], scenario: Scenario, errors: list[str], setup: Any = None
+) -> None:
+    """The point's spectral radius and linearised verdict into ``row`` (or why not);
+    ``setup``: the point's `build.setup_run`, reused by the linearisation (None: its own)."""
     try:
         linearize = _linearizer()
         if linearize is not None:
-            lin = linearize(scenario)
+            reuse = setup is not None and "setup" in inspect.signature(linearize).parameters
+            lin = linearize(scenario, setup=setup) if reuse else linearize(scenario)
             row["spectral_radius"] = float(lin.spectral_radius)
             row["linearized_verdict"] = str(lin.verdict)
     except Exception as err:
@@ -494,7 +499,7 @@ def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, An
     for i, summary in zip(setups, summaries, strict=True):
         rows[i].update({key: summary.get(key) for key in SUMMARY_COLUMNS})
         t1 = time.perf_counter()
-        _add_linearization(rows[i], scenarios[i], errors[i])
+        _add_linearization(rows[i], scenarios[i], errors[i], setups[i])
         rows[i]["wall_time_s"] = build + summary["wall_time_s"] + time.perf_counter() - t1
     for row, why in zip(rows, errors, strict=True):
         row["error"] = "; ".join(why) or None

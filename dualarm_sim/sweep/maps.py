@@ -40,7 +40,6 @@ from typing import Any
 
 import numpy as np
 
-from dualarm_sim.recording.report import VERDICT_COLOURS as REPORT_VERDICT_COLOURS
 from dualarm_sim.scenario import key_unit
 from dualarm_sim.sweep.execute import read_table
 from dualarm_sim.sweep.grid import cell_text
@@ -48,9 +47,16 @@ from dualarm_sim.sweep.grid import cell_text
 VERDICT_SEVERITY = (
     "certified", "consistent", "inconclusive", "indefinite", "violated", "diverged", "error",
 )  # fmt: skip
-# The report's verdict colours (one palette for every picture), plus a point that failed.
-VERDICT_COLOURS = {**REPORT_VERDICT_COLOURS, "error": "#6a1b9a"}
 REDUCTIONS = ("worst", "first")
+
+
+def verdict_colours() -> dict[str, str]:
+    """The report's verdict colours (one palette for every picture), plus a point that failed.
+    Imported when a map is drawn: recording.report imports matplotlib and the sinks (~1.5 s),
+    which the sweep's worker processes never need."""
+    from dualarm_sim.recording.report import VERDICT_COLOURS
+
+    return {**VERDICT_COLOURS, "error": "#6a1b9a"}
 
 
 @dataclass(frozen=True)
@@ -310,12 +316,13 @@ def draw_map(sweep_dir: Path, x: str, y: str | None = None, *, reduce: str = "wo
     fig, panels = plt.subplots(1, ncols, figsize=(6.4 * ncols + 1.6, 5.2), squeeze=False)
     p_v = panels[0, 0]
     p_r = panels[0, 1] if has_rho else None
-    cmap = ListedColormap([VERDICT_COLOURS[v] for v in VERDICT_SEVERITY]).with_extremes(bad="white")
+    palette = verdict_colours()
+    cmap = ListedColormap([palette[v] for v in VERDICT_SEVERITY]).with_extremes(bad="white")
     lines: list[np.ndarray] = []
     if random:
         tx = np.array([ax_x.t(r[x]) for r in rows])
         ty = np.array([ax_y.t(y_cell(r)) for r in rows])
-        colours = [VERDICT_COLOURS.get(v, VERDICT_COLOURS["error"]) for v in verdicts]
+        colours = [palette.get(v, palette["error"]) for v in verdicts]
         p_v.scatter(ax_x.value(tx), ax_y.value(ty), c=colours, s=28, edgecolors="k", linewidths=0.3)
         shown = Counter(verdicts)
         if p_r is not None:
@@ -364,7 +371,7 @@ def draw_map(sweep_dir: Path, x: str, y: str | None = None, *, reduce: str = "wo
         else:
             panel.set_yticks([])
     handles: list[Any] = [
-        Patch(facecolor=VERDICT_COLOURS[v], label=f"{v} ({shown[v]})")
+        Patch(facecolor=palette[v], label=f"{v} ({shown[v]})")
         for v in VERDICT_SEVERITY
         if shown.get(v)
     ]
