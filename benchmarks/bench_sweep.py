@@ -19,13 +19,17 @@ a Dask scheduler). Target: sweep time <= 2 x single run x points / workers.
 The machines are shared and noisy: the load average is printed with the numbers.
 
     python benchmarks/bench_sweep.py --whole-command [--points 64] [--duration 10]
+                                     [--repeats 3] [--skip-runner]
 
-instead times the whole ``dualarm sweep`` command (start-up, per-point build, rollout or
+instead times the whole ``dualarm sweep`` command (start-up, per-point build, batch or
 runner stepping, linearisation, table and maps) on a 8 x 8 kp x kv grid (or --points
-random ones), for each configuration below, against ``cores x raw mj_step`` throughput on
-pp_hold's model (the issue's target: >= 0.5): points x steps / sweep time over
-cores x (1 / raw mj_step time), and against the raw throughput of ``cores`` raw processes
-stepping at once (on a shared machine, what the cores actually give MuJoCo now).
+random ones), for each configuration below, ``--repeats`` times interleaved (each round
+measures raw mj_step again), and prints the medians side by side: against ``cores x raw
+mj_step`` throughput on pp_hold's model (the issue's target: >= 0.5): points x steps / sweep
+time over cores x (1 / raw mj_step time); against the raw throughput of ``cores`` raw
+processes stepping at once (on a shared machine, what the cores actually give MuJoCo now);
+and the CPU ratio, points x steps x raw mj_step CPU time over the CPU seconds the command's
+process tree used (what the ratio would be with the cores to itself).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -68,18 +73,21 @@ def worker_start(repeats: int) -> tuple[float, float]:
     return bare, full
 
 
-def raw_step_s(scenario_name: str, duration: float, steps: int = 3000) -> float:
-    """Median seconds per raw mj_step (no law, ctrl 0) on the scenario's python-backend model."""
+def raw_step_s(scenario_name: str, duration: float, steps: int = 3000) -> tuple[float, float]:
+    """Median (wall, CPU) seconds per raw mj_step (no law, ctrl 0) on the scenario's
+    python-backend model, in this process."""
     sc = load_scenario(scenario_name, [f"run.duration={duration}", "controller.backend=python"])
     import mujoco
 
     setup = setup_run(sc)
-
-    def go() -> None:
+    walls, cpus = [], []
+    for _ in range(5):
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             mujoco.mj_step(setup.scene.model, setup.data)
-
-    return median_time(go, 5) / steps
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return statistics.median(walls) / steps, statistics.median(cpus) / steps
 
 
 RAW_CODE = """
@@ -108,6 +116,13 @@ def raw_concurrent_rate(scenario_name: str, processes: int, steps: int = 20000) 
     return sum(steps / t for t in times)
 
 
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of the waited-for child processes so far (a sweep's own
+    pool workers are its children, waited for by it, so they are counted too)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def whole_command(args: argparse.Namespace) -> None:
     cores = local_cores()
     sets = ["--set", f"run.duration={args.duration}", "--set", "controller.backend=compiled"]
@@ -121,30 +136,59 @@ def whole_command(args: argparse.Namespace) -> None:
         f"rollout, 1 worker x {cores} threads": ["--workers", "1", "--rollout-threads", str(cores)],
         f"runner.run per point, {cores} workers": ["--rollout-threads", "0"],
     }
+    if args.skip_runner:
+        configs = {k: v for k, v in configs.items() if "runner" not in k}
     print(
         f"dualarm sweep {args.scenario}: {args.points} points x {args.duration:g} s "
-        f"({steps} steps each); {cores} cores; load average {os.getloadavg()[0]:.2f}"
+        f"({steps} steps each); {cores} cores; {args.repeats} runs of each, interleaved; "
+        f"load average {os.getloadavg()[0]:.2f}"
     )
-    raw = raw_step_s(args.scenario, args.duration)
-    ideal = cores / raw  # steps/s
-    print(f"raw mj_step {raw * 1e6:.1f} us/step: {cores} x raw = {ideal:.0f} steps/s")
-    concurrent = raw_concurrent_rate(args.scenario, cores)
-    print(f"raw mj_step on {cores} processes at once: {concurrent:.0f} steps/s in total")
-    for name, extra in configs.items():
-        if args.skip_runner and "runner" in name:
-            continue
-        with tempfile.TemporaryDirectory() as tmp:
-            cmd = [sys.executable, "-m", "dualarm_sim.cli", "sweep", args.scenario, *grid, *sets,
-                   *extra, "--out", str(Path(tmp) / "sweep"), "--quiet"]  # fmt: skip
-            t0 = time.perf_counter()
-            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-            wall = time.perf_counter() - t0
-        rate = args.points * steps / wall
+    work = args.points * steps
+    results: dict[str, list[tuple[float, float, float, float]]] = {k: [] for k in configs}
+    raws = []
+    for r in range(args.repeats):
+        raw, raw_cpu = raw_step_s(args.scenario, args.duration)
+        concurrent = raw_concurrent_rate(args.scenario, cores)
+        raws.append((raw, concurrent))
+        for name, extra in configs.items():
+            with tempfile.TemporaryDirectory() as tmp:
+                cmd = [sys.executable, "-m", "dualarm_sim.cli", "sweep", args.scenario, *grid,
+                       *sets, *extra, "--out", str(Path(tmp) / "sweep"), "--quiet"]  # fmt: skip
+                c0, t0 = _children_cpu(), time.perf_counter()
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+                wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+            rate = work / wall
+            results[name].append(
+                (wall, rate / (cores / raw), rate / concurrent, work * raw_cpu / cpu)
+            )
         print(
-            f"{name:42s} {wall:8.2f} s  {args.points / wall:6.2f} points/s  {rate:9.0f} steps/s"
-            f"  ratio to {cores} x raw {rate / ideal:5.2f} (to concurrent raw "
-            f"{rate / concurrent:4.2f})"
+            f"  run {r + 1}: raw {raw * 1e6:.1f} us/step, {cores} processes at once "
+            f"{concurrent:.0f} steps/s; "
+            + "; ".join(f"{n.split(',')[1].strip()} {v[-1][1]:.2f}" for n, v in results.items())
+            + f" (load average {os.getloadavg()[0]:.2f})"
         )
+    raw_med = statistics.median(r for r, _ in raws)
+    print(
+        f"medians of {args.repeats}: raw mj_step {raw_med * 1e6:.1f} us/step ({cores} x raw = "
+        f"{cores / raw_med:.0f} steps/s), {cores} raw processes at once "
+        f"{statistics.median(c for _, c in raws):.0f} steps/s"
+    )
+    print(
+        f"{'configuration':42s} {'wall':>8s}  {'points/s':>8s}  "
+        f"{'ratio to ' + str(cores) + ' x raw':>16s}  {'to concurrent raw':>17s}  {'CPU ratio':>9s}"
+    )
+    for name, runs in results.items():
+        wall, ratio, conc, cpu = (statistics.median(x[i] for x in runs) for i in range(4))
+        print(
+            f"{name:42s} {wall:7.2f}s  {args.points / wall:8.2f}  {ratio:16.2f}  {conc:17.2f}"
+            f"  {cpu:9.2f}"
+        )
+    print(
+        "ratio: points x steps / wall time over cores x raw mj_step rate (the issue's target, "
+        ">= 0.5); to concurrent raw: over what cores raw processes stepping at once got in "
+        "the same run; CPU ratio: points x steps x raw mj_step CPU time over the CPU time "
+        "the whole command used (its ratio with the cores to itself, start-up excepted)"
+    )
     print(f"load average after {os.getloadavg()[0]:.2f}")
 
 

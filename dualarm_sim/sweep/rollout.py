@@ -39,6 +39,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, TypeVar
 
 import mujoco
@@ -138,8 +139,9 @@ class _Point:
         if self.sampled:  # where the held sample sits in the plugin state (stepper.seen)
             self.live.plugin_state[:] = np.arange(len(self.live.plugin_state))
             self.seen_at = self.stepper.seen(self.live).astype(int)
-        self.buffer: list[np.ndarray] = []  # rows not handed over, states k0 ..
-        self.seen: list[np.ndarray] = []  # their held samples (sampled mode)
+        self.buffer = np.zeros((BUFFER_ROWS, layout.dim))  # rows not handed over: states k0..
+        self.seen = np.zeros((BUFFER_ROWS, 6))  # their held samples (sampled mode)
+        self.n = 0  # rows in the buffer
         self.k0 = 0
         self.steps = 0  # steps taken and checked
         self.status = "completed"
@@ -171,46 +173,44 @@ class _Point:
         plugin_state[:] = self.live.plugin_state
 
     def take(self, k0: int, rec: dict[str, np.ndarray], i: int, n: int) -> None:
-        """Steps k0 .. k0 + n - 1 of this point, from row i of the chunk's records."""
+        """Steps k0 .. k0 + n - 1 of this point, from row i of the chunk's records (a chunk
+        never crosses a hand-over boundary: `_roll_out` cuts there)."""
         t0 = time.perf_counter()
         qpos, qvel = rec["qpos"][i, :n], rec["qvel"][i, :n]
         speed = np.max(np.abs(qvel), axis=1)
         bad = ~(np.isfinite(speed) & np.isfinite(np.sum(qpos, axis=1))) | (speed > QVEL_RUNAWAY)
         stop = int(np.argmax(bad)) if bad.any() else n  # the diverging step (local), or n
-        rows, ps = rec["sensordata"][i, :n, self.rows], rec["plugin_state"][i, :n]
-        for j in range(stop):  # normal steps: state k0 + j's row, hand-over when full
-            self.buffer.append(rows[j])
-            if self.sampled:
-                self.seen.append(ps[j, self.seen_at])
-            if len(self.buffer) == BUFFER_ROWS:
-                self._hand_over(ps[j])
-                self._emit()
-        self.steps = k0 + stop
+        # normal steps: state k0 + j's row (read in step k0 + j); diverged: also its row
+        m = stop + 1 if stop < n else n
+        if self.n + m > BUFFER_ROWS:
+            raise ValueError("a chunk crosses a hand-over boundary")
+        ps = rec["plugin_state"][i]
+        self.buffer[self.n : self.n + m] = rec["sensordata"][i, :m, self.rows]
+        if self.sampled:  # the held sample after each step (the runner's pending_seen)
+            self.seen[self.n : self.n + m] = ps[:m, self.seen_at]
+        self.n += m
+        self.steps = k0 + m
         if stop < n:  # diverged at step k0 + stop: its pre-step row, no final state
-            k = k0 + stop
-            self.steps = k + 1
             self.status, self.diverged_at = "diverged", self.steps * self.h
             self.reason = _why(speed[stop], qpos[stop])
             self.q_final = qpos[stop].copy()
             self._hand_over(ps[stop])
-            self.buffer.append(rows[stop])
-            if self.sampled:
-                self.seen.append(ps[stop, self.seen_at])
-            self._hand_over(ps[stop])
             self.done = True
+        elif self.n == BUFFER_ROWS:  # the runner's flush at a full buffer, then its emit
+            self._hand_over(ps[n - 1])
+            self._emit()
         self.work += time.perf_counter() - t0
 
     def _hand_over(self, plugin_state: np.ndarray) -> None:
         """The buffered rows to the monitor, with the live plugin state (`InStepObserver`)."""
-        if not self.buffer:
+        if not self.n:
             return
         self.live.plugin_state[:] = plugin_state
-        k, n = self.k0, len(self.buffer)
-        self.monitor.observe_rows(np.array(self.buffer), k, self.layout, self.live)
+        k, n = self.k0, self.n
+        self.monitor.observe_rows(self.buffer[:n], k, self.layout, self.live)
         if self.sampled:  # the runner's flush_seen: every observed state's held sample
-            self.monitor.seen[self.monitor.local(range(k, k + n))] = self.seen
-            self.seen = []
-        self.buffer, self.k0 = [], k + n
+            self.monitor.seen[self.monitor.local(range(k, k + n))] = self.seen[:n]
+        self.n, self.k0 = 0, k + n
 
     def _emit(self) -> None:
         """The runner's ``emit`` without sinks: statistics and tracking of the final rows."""
@@ -284,31 +284,46 @@ def _roll_out(setups: list[RunSetup], nthread: int) -> list[dict[str, Any] | Non
     cuts = sorted(c for c in marks if c <= nstep)
     stepping = 0.0
     warned = np.zeros(len(points), dtype=bool)
-    for a, c in itertools.pairwise(cuts):
-        ids = [i for i, p in enumerate(points) if not p.done and a < p.setup.n_steps]
-        if not ids:
-            break
-        for i in ids:
-            if a in points[i].writes:
-                row = plugin_state[i].copy()
-                points[i].write_before(a, row)
-                plugin_state[i] = row
+
+    def step(ids: list[int], n: int) -> tuple[dict[str, np.ndarray], np.ndarray, float]:
+        """One chunk on the batch's threads (the GIL released); whose warnings rose in it."""
         before = b.warning[ids, :, 1].copy()
         t0 = time.perf_counter()
-        try:
-            rec = b.rollout(c - a, record=list(RECORD), ids=ids)
-        except batch.SimulationError:  # MuJoCo raised an error: the runner says where
-            return [None] * len(points)
-        stepping += time.perf_counter() - t0
-        rose = np.any(b.warning[ids, :, 1] != before, axis=1)
+        rec = b.rollout(n, record=list(RECORD), ids=ids)
+        return rec, np.any(b.warning[ids, :, 1] != before, axis=1), time.perf_counter() - t0
+
+    def take(a: int, c: int, ids: list[int], rec: dict[str, np.ndarray], rose: np.ndarray) -> None:
         for r, i in enumerate(ids):
             p = points[i]
+            if p.done:  # diverged in the chunk before (stepped on while that was read)
+                continue
             if rose[r]:  # the runner stops at the warning's step: re-run it there
                 warned[i], p.done = True, True
                 continue
-            p.take(a, rec, r, min(c, p.setup.n_steps) - a)
+            p.take(a, rec, r, c - a)
             if p.steps == p.setup.n_steps:
                 p.done = True
+
+    # Chunk j + 1 steps on the batch's threads while this thread reads chunk j's records
+    # (the monitor's numpy work): two chunks of records are alive at once.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        previous: tuple[int, int, list[int], Future[Any]] | None = None
+        for a, c in [*itertools.pairwise(cuts), (nstep, nstep)]:
+            done = previous[3].result() if previous is not None else None  # the batch is idle
+            ids = [i for i, p in enumerate(points) if not p.done and a < p.setup.n_steps]
+            for i in ids:
+                if a in points[i].writes:
+                    row = plugin_state[i].copy()
+                    points[i].write_before(a, row)
+                    plugin_state[i] = row
+            future = pool.submit(step, ids, c - a) if ids else None
+            if previous is not None and done is not None:
+                rec, rose, dt = done
+                stepping += dt
+                take(previous[0], previous[1], previous[2], rec, rose)
+            previous = None if future is None else (a, c, ids, future)
+            if future is None and all(p.done for p in points):
+                break
     return _finish(points, b, warned, stepping)
 
 
