@@ -18,6 +18,11 @@ stable region, so every run lasts the full duration), on ``--workers`` local pro
 a Dask scheduler). Target: sweep time <= 2 x single run x points / workers.
 The machines are shared and noisy: the load average is printed with the numbers.
 
+    python benchmarks/bench_sweep.py --breakdown --points 4 --duration 10 [--threads 1]
+
+prints the CPU time of each stage of rollout groups in this process (batch stepping, the
+monitor feed, set-up, linearisation, verdict), per step and point, against raw mj_step.
+
     python benchmarks/bench_sweep.py --whole-command [--points 64] [--duration 10]
                                      [--repeats 3] [--skip-runner]
 
@@ -164,7 +169,7 @@ def whole_command(args: argparse.Namespace) -> None:
         print(
             f"  run {r + 1}: raw {raw * 1e6:.1f} us/step, {cores} processes at once "
             f"{concurrent:.0f} steps/s; "
-            + "; ".join(f"{n.split(',')[1].strip()} {v[-1][1]:.2f}" for n, v in results.items())
+            + "; ".join(f"{n}: {v[-1][1]:.2f}" for n, v in results.items())
             + f" (load average {os.getloadavg()[0]:.2f})"
         )
     raw_med = statistics.median(r for r, _ in raws)
@@ -192,9 +197,72 @@ def whole_command(args: argparse.Namespace) -> None:
     print(f"load average after {os.getloadavg()[0]:.2f}")
 
 
+def breakdown(args: argparse.Namespace) -> None:
+    """CPU time of each stage of a rollout group (sweep/execute.py `_run_group`) in this
+    process, per physics step and point, against raw mj_step's CPU time per step."""
+    import mujoco.batch
+
+    import dualarm_sim.build as build_module
+    import dualarm_sim.sweep.execute as execute
+    import dualarm_sim.sweep.rollout as rollout_module
+
+    execute.worker_init()
+    spent: dict[str, float] = {}
+
+    def timed(owner: object, name: str, label: str) -> None:
+        real = getattr(owner, name)
+
+        def wrapper(*a: object, **k: object) -> object:
+            t0 = time.thread_time()  # the calling thread's CPU (the batch steps on its own)
+            try:
+                return real(*a, **k)
+            finally:
+                spent[label] = spent.get(label, 0.0) + time.thread_time() - t0
+
+        setattr(owner, name, wrapper)
+
+    timed(mujoco.batch.Batch, "rollout", "batch stepping (law + monitor sensor in C)")
+    timed(rollout_module._Point, "take", "monitor feed (observe_rows, statistics)")
+    timed(rollout_module._Point, "finish", "final row, verdict, summary")
+    timed(rollout_module._Point, "__init__", "monitor and statistics set-up")
+    timed(build_module, "setup_run", "setup_run (build, home IK, controller)")
+    timed(execute, "_add_linearization", "linearisation")
+    scenarios = [
+        load_scenario(
+            args.scenario,
+            [
+                f"run.duration={args.duration}",
+                "controller.backend=compiled",
+                f"controller.kp={800 + 10 * i}",
+            ],
+        )
+        for i in range(args.points)
+    ]
+    _, raw_cpu = raw_step_s(args.scenario, args.duration)
+    c0 = time.process_time()
+    size = 2 * args.threads
+    for i in range(0, len(scenarios), size):
+        execute._run_group(scenarios[i : i + size], args.threads)
+    cpu = time.process_time() - c0
+    work = args.points * round(args.duration / scenarios[0].model.timestep)
+    print(
+        f"{args.points} points x {args.duration:g} s of {args.scenario} in groups of {size} on "
+        f"{args.threads} thread(s); raw mj_step {raw_cpu * 1e6:.1f} us CPU/step; load average "
+        f"{os.getloadavg()[0]:.2f}"
+    )
+    for label, t in sorted(spent.items(), key=lambda kv: -kv[1]):
+        print(
+            f"  {label:44s} {t / work * 1e6:6.2f} us/step/point  ({t / work / raw_cpu:.2f} x raw)"
+        )
+    print(f"  {'all (process CPU)':44s} {cpu / work * 1e6:6.2f} us/step/point  "
+          f"({cpu / work / raw_cpu:.2f} x raw: CPU ratio {work * raw_cpu / cpu:.2f})")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--whole-command", action="store_true")
+    parser.add_argument("--breakdown", action="store_true", help="CPU per stage of a group")
+    parser.add_argument("--threads", type=int, default=1, help="--breakdown: batch threads")
     parser.add_argument("--skip-runner", action="store_true", help="--whole-command: rollout only")
     parser.add_argument("--points", type=int, default=200)
     parser.add_argument("--duration", type=float, default=5.0, help="run.duration [s]")
@@ -205,6 +273,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.whole_command:
         whole_command(args)
+        return
+    if args.breakdown:
+        breakdown(args)
         return
     sets = (f"run.duration={args.duration}",)
     scenario = load_scenario(args.scenario, sets)

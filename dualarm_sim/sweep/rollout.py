@@ -27,11 +27,13 @@ time shared equally, plus the point's own monitor work).
 Divergence is found in the recorded state after each step as `runner.divergence` finds it;
 a point whose MuJoCo warning counters rose (which the runner sees at its step, and after
 which MuJoCo resets the data) in the chunk it diverged in or before is re-run with
-`runner.run`, as is a point that cannot be rolled out or whose simulation raised an error.
+`runner.run`, as is a point that cannot be rolled out and every point of a group in which
+MuJoCo raised an error.
 
 Memory per group, bounded in run length: per point one MjData (~0.1 MB), the monitor's bounded
-window (~1 MB), and one chunk of records, BUFFER_ROWS x (nsensordata + plugin state + nq + nv)
-float64 (~1.4 MB for the two UR5e scene); groups hold POINTS_PER_THREAD x threads points.
+window (~1 MB), and two chunks of records (chunk j + 1 is stepped while chunk j is read),
+each BUFFER_ROWS x (nsensordata + plugin state + nq + nv) float64 (~1.4 MB for the two UR5e
+scene); groups hold POINTS_PER_THREAD x threads points.
 """
 
 from __future__ import annotations
