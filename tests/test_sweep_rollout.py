@@ -8,6 +8,7 @@ import json
 import tempfile
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -165,3 +166,32 @@ def test_linearisation_of_a_rolled_out_setup_equals_a_fresh_one() -> None:
         a, b = linearize(s, setup=setup), linearize(s)
         assert np.array_equal(a.A, b.A), s.name
         assert a.spectral_radius == b.spectral_radius and a.verdict == b.verdict
+
+
+def test_a_point_whose_warnings_rose_is_rerun_by_the_runner(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """MuJoCo warns (and resets the data) where the runner would stop at that step: a point
+    whose warning counters rose in a chunk goes to `runner.run`, the others of its batch are
+    still rolled out. The warning is simulated: the counters of the second point are raised
+    after its second chunk (a real warning needs a state that blows up within one step)."""
+    from mujoco import batch
+
+    real = batch.Batch.rollout
+    calls: list[int] = []
+
+    def rollout_then_warn(self: batch.Batch, nstep: int, *args: object, **kw: object) -> object:
+        out = real(self, nstep, *args, **kw)
+        calls.append(nstep)
+        if len(calls) == 2:
+            self.warning[1, int(mujoco.mjtWarning.mjWARN_BADQACC), 1] += 1
+        return out
+
+    monkeypatch.setattr(batch.Batch, "rollout", rollout_then_warn)
+    scenarios = [
+        load_scenario("pp_hold", [COMPILED, "run.duration=1.2", f"controller.kp={kp}"])
+        for kp in (800.0, 1200.0)
+    ]
+    got = _compare(scenarios, monkeypatch, expect_runner=["pp_hold"])
+    assert len(calls) == 3  # chunks of 500, 500 and 200 steps
+    assert _text(got[0]) != _text(got[1])
