@@ -3,7 +3,9 @@
 `plan_sweep` loads the scenario once per point (the base scenario with the ``--set``
 overrides, then the point's grid values) so every bad key or value is refused, naming the
 grid key, before anything runs. `run_sweep` then runs the points that the sweep directory
-does not hold yet, each through `runner.run` with no sinks in a temporary directory, and
+does not hold yet (locally: compiled-backend points in groups stepped by a `mujoco.batch`
+on ``rollout_threads`` threads per worker, sweep/rollout.py, with summaries bit-identical to
+`runner.run`'s; other points, and Dask sweeps, each through `runner.run` in memory), and
 appends one row per finished point to ``sweep.csv`` (flushed at once, so a killed sweep loses
 only the points in flight). ``sweep.json`` is written when the directory is created: the spec
 (scenario, --set, grid, sampling), the fully resolved base scenario TOML and the versions.
@@ -19,8 +21,9 @@ Backends, chosen by `run_sweep`'s ``workers`` and ``scheduler``:
 * local processes (default): a ``ProcessPoolExecutor`` of ``workers`` spawned processes
   (default: every core this process may use). Workers live for the whole sweep: each imports
   the package once and builds what does not depend on the point (the controller registry,
-  the linearizer) once; the model depends on the point's parameters and is compiled per
-  point by `runner.run` (~10 ms; setup_run ~15 ms, against ~1.3-1.9 s for 5 s of physics).
+  the linearizer) once, and imports no plotting or sink module; the model depends on the
+  point's parameters and is built once per point (setup_run ~15 ms, reused by the point's
+  linearisation, against ~0.35 s of CPU for 10 s of physics on a rollout group).
 * ``workers=0``: in this process, one point after another (debugging, tiny sweeps).
 * ``scheduler=ADDRESS``: a Dask cluster (``distributed.Client(ADDRESS)``); ``"local"`` starts
   a ``LocalCluster`` of ``workers`` single-threaded processes for this sweep. Points go to
