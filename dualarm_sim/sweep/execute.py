@@ -22,8 +22,8 @@ Backends, chosen by `run_sweep`'s ``workers`` and ``scheduler``:
   (default: every core this process may use). Workers live for the whole sweep: each imports
   the package once and builds what does not depend on the point (the controller registry,
   the linearizer) once, and imports no plotting or sink module; the model depends on the
-  point's parameters and is built once per point (setup_run ~15 ms, reused by the point's
-  linearisation, against ~0.35 s of CPU for 10 s of physics on a rollout group).
+  point's parameters and is built once per point (setup_run ~15 ms; in a rollout group the
+  point's linearisation reuses it), against ~0.35 s of CPU for 10 s of physics in a group.
 * ``workers=0``: in this process, one point after another (debugging, tiny sweeps).
 * ``scheduler=ADDRESS``: a Dask cluster (``distributed.Client(ADDRESS)``); ``"local"`` starts
   a ``LocalCluster`` of ``workers`` single-threaded processes for this sweep. Points go to
