@@ -1,11 +1,9 @@
 """Run a sweep: plan and validate the points, run them in parallel, append the table.
 
-`plan_sweep` loads the scenario once per point (the base scenario with the ``--set``
-overrides, then the point's grid values) so every bad key or value is refused, naming the
-grid key, before anything runs. `run_sweep` then runs the points that the sweep directory
-does not hold yet (locally: compiled-backend points in groups stepped by a `mujoco.batch`
-on ``rollout_threads`` threads per worker, sweep/rollout.py, with summaries bit-identical to
-`runner.run`'s; other points, and Dask sweeps, each through `runner.run` in memory), and
+`plan_sweep` loads the scenario once per point (the base scenario with the ``--set`` overrides,
+then the point's grid values) so every bad key or value is refused, naming the grid key, before
+anything runs. `run_sweep` then runs the points that the sweep directory does not hold yet
+(compiled points in `mujoco.batch` groups, sweep/rollout.py; others by `runner.run`), and
 appends one row per finished point to ``sweep.csv`` (flushed at once, so a killed sweep loses
 only the points in flight). ``sweep.json`` is written when the directory is created: the spec
 (scenario, --set, grid, sampling), the fully resolved base scenario TOML and the versions.
@@ -21,9 +19,8 @@ Backends, chosen by `run_sweep`'s ``workers`` and ``scheduler``:
 * local processes (default): a ``ProcessPoolExecutor`` of ``workers`` spawned processes
   (default: every core this process may use). Workers live for the whole sweep: each imports
   the package once and builds what does not depend on the point (the controller registry,
-  the linearizer) once, and imports no plotting or sink module; the model depends on the
-  point's parameters and is built once per point (setup_run ~15 ms; in a rollout group the
-  point's linearisation reuses it), against ~0.35 s of CPU for 10 s of physics in a group.
+  the linearizer) once, no plotting or sink module; the model is built once per point
+  (setup_run ~15 ms, reused by a rolled-out point's linearisation; 10 s of physics ~0.35 s).
 * ``workers=0``: in this process, one point after another (debugging, tiny sweeps).
 * ``scheduler=ADDRESS``: a Dask cluster (``distributed.Client(ADDRESS)``); ``"local"`` starts
   a ``LocalCluster`` of ``workers`` single-threaded processes for this sweep. Points go to
@@ -52,7 +49,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import importlib.util
-import inspect
 import io
 import json
 import os
@@ -302,12 +298,11 @@ def pool_worker_init() -> None:
 def _add_linearization(
     row: dict[str, Any], scenario: Scenario, errors: list[str], setup: Any = None
 ) -> None:
-    """The point's spectral radius and linearised verdict into ``row`` (or why not);
-    ``setup``: the point's `build.setup_run`, reused by the linearisation (None: its own)."""
+    """The point's spectral radius and linearised verdict into ``row`` (or why not)."""
     try:
         linearize = _linearizer()
         if linearize is not None:
-            reuse = setup is not None and "setup" in inspect.signature(linearize).parameters
+            reuse = setup is not None and "setup" in (linearize.__kwdefaults__ or {})  # its build
             lin = linearize(scenario, setup=setup) if reuse else linearize(scenario)
             row["spectral_radius"] = float(lin.spectral_radius)
             row["linearized_verdict"] = str(lin.verdict)
@@ -479,8 +474,7 @@ def _run_inline(tasks: list[Task], threads: int = 0) -> Results:
 
 
 def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]]:
-    """`run_point`'s rows for a group of points, their physics as one batch
-    on ``nthread`` threads: the same columns and error handling, point by point."""
+    """`run_point`'s rows (the same columns and errors) for points stepped as one batch."""
     from dualarm_sim.build import setup_run
     from dualarm_sim.sweep.rollout import roll_out_setups
 
