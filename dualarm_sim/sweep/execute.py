@@ -1,9 +1,9 @@
 """Run a sweep: plan and validate the points, run them in parallel, append the table.
 
-`plan_sweep` loads the scenario once per point (the base scenario with the ``--set``
-overrides, then the point's grid values) so every bad key or value is refused, naming the
-grid key, before anything runs. `run_sweep` then runs the points that the sweep directory
-does not hold yet, each through `runner.run` with no sinks in a temporary directory, and
+`plan_sweep` loads the scenario once per point (the base scenario with the ``--set`` overrides,
+then the point's grid values) so every bad key or value is refused, naming the grid key, before
+anything runs. `run_sweep` then runs the points that the sweep directory does not hold yet
+(compiled points in `mujoco.batch` groups, sweep/rollout.py; others by `runner.run`), and
 appends one row per finished point to ``sweep.csv`` (flushed at once, so a killed sweep loses
 only the points in flight). ``sweep.json`` is written when the directory is created: the spec
 (scenario, --set, grid, sampling), the fully resolved base scenario TOML and the versions.
@@ -19,8 +19,8 @@ Backends, chosen by `run_sweep`'s ``workers`` and ``scheduler``:
 * local processes (default): a ``ProcessPoolExecutor`` of ``workers`` spawned processes
   (default: every core this process may use). Workers live for the whole sweep: each imports
   the package once and builds what does not depend on the point (the controller registry,
-  the linearizer) once; the model depends on the point's parameters and is compiled per
-  point by `runner.run` (~10 ms; setup_run ~15 ms, against ~1.3-1.9 s for 5 s of physics).
+  the linearizer) once, no plotting or sink module; the model is built once per point
+  (setup_run ~15 ms, reused by a rolled-out point's linearisation; 10 s of physics ~0.35 s).
 * ``workers=0``: in this process, one point after another (debugging, tiny sweeps).
 * ``scheduler=ADDRESS``: a Dask cluster (``distributed.Client(ADDRESS)``); ``"local"`` starts
   a ``LocalCluster`` of ``workers`` single-threaded processes for this sweep. Points go to
@@ -244,7 +244,7 @@ _NOT_LOADED = object()
 _linearize: Any = _NOT_LOADED
 
 
-def _linearizer() -> Callable[[Scenario], Any] | None:
+def _linearizer() -> Callable[..., Any] | None:
     """`dualarm_sim.linearize.linearize`, imported once per process; None if absent."""
     global _linearize
     if _linearize is _NOT_LOADED:
@@ -295,12 +295,15 @@ def pool_worker_init() -> None:
     watchdog.start()
 
 
-def _add_linearization(row: dict[str, Any], scenario: Scenario, errors: list[str]) -> None:
+def _add_linearization(
+    row: dict[str, Any], scenario: Scenario, errors: list[str], setup: Any = None
+) -> None:
     """The point's spectral radius and linearised verdict into ``row`` (or why not)."""
     try:
         linearize = _linearizer()
         if linearize is not None:
-            lin = linearize(scenario)
+            reuse = setup is not None and "setup" in (linearize.__kwdefaults__ or {})  # its build
+            lin = linearize(scenario, setup=setup) if reuse else linearize(scenario)
             row["spectral_radius"] = float(lin.spectral_radius)
             row["linearized_verdict"] = str(lin.verdict)
     except Exception as err:
@@ -471,8 +474,7 @@ def _run_inline(tasks: list[Task], threads: int = 0) -> Results:
 
 
 def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, Any]]:
-    """`run_point`'s rows for a group of points, their physics as one rollout
-    on ``nthread`` threads: the same columns and error handling, point by point."""
+    """`run_point`'s rows (the same columns and errors) for points stepped as one batch."""
     from dualarm_sim.build import setup_run
     from dualarm_sim.sweep.rollout import roll_out_setups
 
@@ -494,7 +496,7 @@ def _run_group(scenarios: Sequence[Scenario], nthread: int) -> list[dict[str, An
     for i, summary in zip(setups, summaries, strict=True):
         rows[i].update({key: summary.get(key) for key in SUMMARY_COLUMNS})
         t1 = time.perf_counter()
-        _add_linearization(rows[i], scenarios[i], errors[i])
+        _add_linearization(rows[i], scenarios[i], errors[i], setups[i])
         rows[i]["wall_time_s"] = build + summary["wall_time_s"] + time.perf_counter() - t1
     for row, why in zip(rows, errors, strict=True):
         row["error"] = "; ".join(why) or None
@@ -609,7 +611,7 @@ def run_sweep(
 
     ``workers``: local processes (default: every usable core; 0 = this process); with
     ``scheduler`` (a Dask scheduler address, or "local") the points go to that cluster.
-    ``rollout_threads``: local points are stepped in groups by `mujoco.rollout` on this many
+    ``rollout_threads``: local points are stepped in groups by `mujoco.batch` on this many
     threads per worker (sweep/rollout.py; default: the cores per worker; 0 = one
     `runner.run` per point). ``max_points``: stop after that many new points (the rest stay
     missing: a way to split a sweep, and the tests' interruption).
