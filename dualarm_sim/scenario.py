@@ -8,9 +8,8 @@ checked on construction, from one table of field specs, and anything wrong (an u
 or key, a wrong type, a value out of range, an inconsistent pair) raises `ScenarioError`
 naming the dotted key path and what is allowed, before anything runs.
 
-Conventions: SI units throughout, given in brackets in each docstring; "scalar or 3-list"
-gains are stored as a tuple of three world-axis values; ints are accepted where floats are
-expected (booleans are not); non-finite numbers are refused.
+Conventions: SI units (in brackets in each docstring); "scalar or 3-list" gains are stored as
+three world-axis values; ints pass as floats (booleans do not); non-finite numbers are refused.
 """
 
 from __future__ import annotations

@@ -1,8 +1,7 @@
 """The energy monitor: V(t), measured dV/dt, the power balance, every physics step.
 
-It observes the state after each step on a scratch MjData (after mj_step, ``data``'s derived
-quantities still describe the pre-step state, MUJOCO_NOTES) with mj_fwdPosition +
-mj_fwdVelocity, which never run the control callback. It never actuates.
+It observes each post-step state on a scratch MjData (mj_step leaves ``data``'s derived
+quantities at the pre-step state, MUJOCO_NOTES) with mj_fwdPosition + mj_fwdVelocity.
 
 Power balance at each state x_k (THEORY section 4):
 
@@ -41,22 +40,18 @@ control period (e.g. 0.25 ms steps for a 1 kHz controller) to audit inside each 
 verdict's per-period audit of V at the sample instants (THEORY section 8,
 `monitor/evidence.py`) covers every period either way.
 
-Memory: with ``keep_series=False`` (what CLI runs use) the per-state arrays are a bounded
-window: the block being filled, plus the four states behind the first row not yet final that
-the stencils reach back to; older rows are dropped once `ready` has handed them out (the
-series live in the MCAP, the verdict's statistics are accumulated per block,
-monitor/statistics.py). Index them through `local(rows)`. With ``keep_series=True`` every
-state is kept (``series()``; the window's rows then sit at their state index).
+Memory: with ``keep_series=False`` (CLI runs) the per-state arrays are a bounded window (the
+block being filled and the four states the stencils reach back to); rows are dropped once
+`ready` has handed them out (the series live in the MCAP, the verdict's statistics accumulate
+per block, monitor/statistics.py). Index them through `local(rows)`. ``keep_series=True``
+keeps every state (``series()``; rows then sit at their state index).
 
-Cost: the per-step work (`observe`) is only what needs MuJoCo: kinematics, Jacobians, M qd,
-gravity compensation and energies, copied into block buffers. Everything else (the law at each
-state, V, the powers) is computed for a whole block at once with numpy, which is what keeps the
-monitor near the cost of the physics step (benchmarks/bench_pipeline.py). The compiled feed
-(`observe_rows`) brings those per-state quantities too, computed in C inside the step (the
-monitor sensor plugin, native/src/monitor_plugin.c): its blocks copy them (`_from_audit`),
-~5-14x cheaper per block than the numpy reference (benchmarks/bench_monitor_block.py), and redo
-in numpy only the states the C audit cannot book (`_process`). The numpy path (`observe`,
-`_reference`) stays the reference the two are tested against (tests/test_compiled_monitor.py).
+Cost: per step, only what needs MuJoCo (kinematics, Jacobians, M qd, gravity compensation,
+energies) is copied into block buffers; the law at each state, V and the powers are numpy over
+whole blocks (`_reference`). The compiled feed (`observe_rows`) brings those per-state
+quantities computed in C inside the step (native/src/monitor_plugin.c): `_from_audit` copies
+them, ~5-14x cheaper per block (benchmarks/bench_monitor_block.py), and redoes in numpy only
+the states the C audit cannot book; the numpy path is the reference (test_compiled_monitor.py).
 """
 
 from __future__ import annotations
