@@ -191,7 +191,7 @@ def run(
     form, monitor = monitor_for(setup, keep_series=keep_series)
     sampled = monitor.sampled
     h = float(model.opt.timestep)
-    sampling = _sampling(setup)
+    sampling = sampling_of(setup)
     stats = audit_statistics(
         scenario.model.integrator, h, n_planned=setup.n_steps + 1, sampling=sampling
     )
@@ -425,7 +425,7 @@ def conclude(
         q_home=scene.q_home,
         integrator=setup.scenario.model.integrator,
         diverged=status == "diverged",
-        sampling=_sampling(setup),
+        sampling=sampling_of(setup),
     )
     summary = _summary(
         setup, monitor, verdict, status, reason, diverged_at, steps, wall, seen, track
@@ -445,7 +445,7 @@ def check_run_dir(run_dir: Path) -> None:
         )
 
 
-def _sampling(setup: RunSetup) -> Sampling | None:
+def sampling_of(setup: RunSetup) -> Sampling | None:
     """The digital controller's timing and memory, for the verdict; None in continuous mode."""
     stepper = setup.stepper
     if not isinstance(stepper, SampledStepper | CompiledStepper) or stepper.mode != "sampled":

@@ -23,7 +23,7 @@ from dualarm_sim.monitor.verdict import (
     convergence_time,
     decide,
 )
-from dualarm_sim.runner import RunResult, _sampling, run
+from dualarm_sim.runner import RunResult, run, sampling_of
 from dualarm_sim.scenario import load_scenario
 
 CASES = {
@@ -131,7 +131,7 @@ def test_bounded_windows_give_the_rows_summary_and_verdict_of_the_whole_history(
         q_home=setup.scene.q_home,
         integrator=setup.scenario.model.integrator,
         diverged=False,
-        sampling=_sampling(setup),
+        sampling=sampling_of(setup),
     )
     for key, value in from_series.as_dict().items():
         assert key in bounded.summary, key
@@ -318,7 +318,7 @@ def _fed(result: RunResult, block: int):
     series = result.monitor.series()
     h, integrator = series_h(result), result.setup.scenario.model.integrator
     stats = audit_statistics(
-        integrator, h, n_planned=len(series.t), sampling=_sampling(result.setup)
+        integrator, h, n_planned=len(series.t), sampling=sampling_of(result.setup)
     )
     for lo in range(0, len(series.t), block):
         sl = slice(lo, lo + block)
@@ -383,7 +383,7 @@ def test_streamed_evidence_equals_the_whole_array_definitions(
     # sampled
     series, stats, ev = _fed(sampled_run, block)
     f, h = series.fields, series_h(sampled_run)
-    sampling = _sampling(sampled_run.setup)
+    sampling = sampling_of(sampled_run.setup)
     assert sampling is not None
     P = sampling.period_steps
     tol_rel = AUDIT_REL_TOL[sampled_run.setup.scenario.model.integrator]

@@ -56,7 +56,7 @@ from dualarm_sim.monitor.tracking import TrackingRecord
 from dualarm_sim.monitor.verdict import audit_statistics
 from dualarm_sim.native.backend import CompiledStepper
 from dualarm_sim.native.monitor_mjcf import SensorLayout
-from dualarm_sim.runner import QVEL_RUNAWAY, _sampling, conclude, monitor_for, run
+from dualarm_sim.runner import QVEL_RUNAWAY, conclude, monitor_for, run, sampling_of
 from dualarm_sim.scenario import Scenario
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # a Batch row: physics, inputs, warm start
@@ -124,7 +124,7 @@ class _Point:
         self.sampled = self.monitor.sampled
         self.stats: AuditStatistics = audit_statistics(
             setup.scenario.model.integrator, self.h, n_planned=setup.n_steps + 1,
-            sampling=_sampling(setup),
+            sampling=sampling_of(setup),
         )  # fmt: skip
         path = setup.controller.references.path
         self.track = (
