@@ -4,7 +4,10 @@
 
 Rows, all on pp_hold's scene, each for the python and the compiled backend
 (controller.backend; the compiled model drives the arms' actuators from the law plugin):
-  raw mj_step          no callback, ctrl 0 (the python backend's model: plain motors)
+  raw mj_step          no callback, ctrl 0 (the python backend's model: plain motors), one
+                       Python call per step; "C loop": the same stepped by the runner's C
+                       block loop (no Python per step), the stricter baseline for the
+                       block-stepped compiled runner rows
   law                  PP law: the Python control callback / the compiled plugin in mj_step
   law + monitor        + the energy monitor's evaluation of every post-step state (compiled:
                        its per-step quantities from the python scratch MjData, or "C monitor":
@@ -52,9 +55,10 @@ from dualarm_sim.monitor import verdict
 from dualarm_sim.monitor.energy_monitor import EnergyMonitor
 from dualarm_sim.monitor.in_step import InStepObserver
 from dualarm_sim.monitor.lyapunov import LyapunovForm
+from dualarm_sim.native.step_block import BlockStepper
 from dualarm_sim.recording import mcap_sink, recorder, report, rerun_sink
 from dualarm_sim.recording.report_data import ReportData
-from dualarm_sim.runner import run
+from dualarm_sim.runner import QVEL_RUNAWAY, run
 from dualarm_sim.scenario import load_scenario
 from dualarm_sim.sinks import make_recorder
 
@@ -164,7 +168,24 @@ def main() -> None:
 
         return prepare
 
-    rows = [("raw mj_step", raw)]
+    def raw_c_loop():
+        """Raw mj_step in a C loop (native/step_block.c on the plain model: mj_step, a qpos
+        copy and the divergence test per step, no Python per step): the block-stepped
+        runner's own baseline, stricter than the Python loop's."""
+        setup = setup_run(scenarios["python"])
+        m = setup.scene.model
+        stepper = BlockStepper(m, slice(0, 0), None, capacity=500, qvel_runaway=QVEL_RUNAWAY)
+
+        def go() -> float:
+            t0 = time.perf_counter()
+            done = 0
+            while done < args.steps:
+                done += stepper.step(m, setup.data, min(500, args.steps - done)).steps
+            return time.perf_counter() - t0
+
+        return go
+
+    rows = [("raw mj_step", raw), ("raw mj_step, C loop", raw_c_loop)]
     rows += [(f"law [{b}]", law(b, False)) for b in ("python", "compiled")]
     rows += [(f"law + monitor [{b}]", law(b, True)) for b in ("python", "compiled")]
     rows += [("law + monitor [compiled, C monitor]", law("compiled", True, True))]
