@@ -78,7 +78,9 @@ def make_recorder(
     if rerun == "save":
         sinks.append(RerunSink(mode="save", path=run_dir / "run.rrd"))
     elif rerun == "spawn":
-        sinks.append(RerunSink(mode="spawn"))
+        # a live viewer is watched while the run steps: it gets 1-s chunks (at 1 kHz), not
+        # the 5-s ones that cost less CPU per step
+        sinks.append(RerunSink(mode="spawn", chunk_steps=1000))
     if not sinks:
         return None
     return Recorder(
