@@ -56,9 +56,9 @@ DEFAULT_SCENARIO = "pp_hold"
 _REL_TOL = 1e-9  # relative tolerance of the "integer multiple of model.timestep" checks
 # Most physics steps one run may take (run.duration / model.timestep), checked before anything
 # is allocated or written. A run's memory is flat in its length (the monitor keeps bounded
-# windows) except 1 byte per step (the saturated flags): 100 MB at the bound; its MCAP grows
-# by ~1 kB per step (/monitor and /control at every step). 1e8 steps is 28 hours at 1 kHz,
-# ~1.5 h of wall time at the compiled pipeline's ~50 us/step. (The Python API's
+# windows) but for 1 bit per step of its last quarter (the saturated flags): 3 MB at the
+# bound; its MCAP grows ~1 kB per step (/monitor and /control). 1e8 steps is 28 h at 1 kHz,
+# ~1 h of wall time at the compiled pipeline's ~40 us/step. (The Python API's
 # ``keep_series=True`` keeps ~1 kB per step in memory: `api.KEEP_SERIES_MAX_STEPS`.)
 MAX_STEPS = 100_000_000
 _SHOW_CHARS = 80  # a value longer than this is cut in error messages (one line, readable)

@@ -489,3 +489,36 @@ def test_streamed_growth_of_a_growing_run_and_of_one_that_ends_early() -> None:
     assert early.growth(float(np.max(np.abs(V[:700])))).late_rise_J == 0.0
     short = early.limit_cycle(min_saturated=0.1, min_decay=0.5)
     assert np.isnan(short.decay) and not short.found
+
+
+def test_streamed_saturation_share_is_exact_at_any_end_and_kept_for_the_last_quarter() -> None:
+    """The limit cycle's late saturation share and the saturated-step count equal
+    evidence.py's on the whole flags for runs ending at any length (an interrupted run's late
+    share is over its actual length), for any block split; the stream keeps only the flags of
+    the run's last quarter so far, packed (1 bit per state)."""
+    from dualarm_sim.monitor import evidence
+    from dualarm_sim.monitor.evidence_stream import EvidenceStream
+
+    rng = np.random.default_rng(7)
+    N = 20_000
+    saturated = rng.random(N) < np.linspace(0.05, 0.6, N)  # a share that changes along the run
+    V = np.ones(N)
+    for n_end in (1, 2, 9, 1001, 12_345, N):
+        for block in (1, 7, 500, N):
+            if block == 1 and n_end > 2000:
+                continue  # (one state per call: slow, and the split is covered below)
+            ev = EvidenceStream(
+                h=1e-3, n_planned=N, late=0.25, floor_rel=1e-6, period_steps=None,
+                rel_tol=1e-3, abs_tol_W=1e-9, roundoff=1e-13,
+            )  # fmt: skip
+            for lo in range(0, n_end, block):
+                hi = min(lo + block, n_end)
+                ev.rows(V[lo:hi], np.ones(hi - lo, bool), saturated[lo:hi], {})
+            want = evidence.limit_cycle(
+                V[:n_end], saturated[:n_end], late=0.25, min_saturated=0.1, min_decay=0.5
+            )
+            got = ev.limit_cycle(min_saturated=0.1, min_decay=0.5)
+            assert got.late_saturated == want.late_saturated, (n_end, block)
+            assert ev.saturated_steps() == int(np.count_nonzero(saturated[1:n_end]))
+            kept = sum(m for _, m, _, _ in ev._saturated)
+            assert kept <= 0.25 * n_end + 2 * block, (n_end, block, kept)

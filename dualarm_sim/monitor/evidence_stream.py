@@ -15,8 +15,9 @@ What is kept, and why it is small:
   of the run, subtracted at the end (the whole-array form subtracts it per state: the same
   up to one rounding at the boundary). The late rise needs "the last quarter", known in
   advance from the planned number of states.
-* Limit cycle: the saturated flag per state, 1 byte per state (the late share of an early-
-  ended run is over its actual length), and V's extrema over the planned run's last two
+* Limit cycle: the saturated flag per state of the run's last quarter so far, packed (1 bit
+  per state, with a count per block: the late share of an early-ended run is over its actual
+  length, and its start only moves forward), and V's extrema over the planned run's last two
   eighths.
 * Discrete audit (sampled mode): per-period sums, i.e. n / P values per quantity (V at the
   sample instants, booked, gross, dissipated, ZOH and jump energy), plus the current
@@ -73,7 +74,10 @@ class EvidenceStream:
         self._eighths = (N - 2 * e, N - e, N) if e >= 2 else None
         self._swing = [np.inf, -np.inf, np.inf, -np.inf]  # min, max before; min, max last
         self.n_rows = 0  # states fed to `rows`
-        self._saturated: list[np.ndarray] = []
+        # per block: (first state, states, saturated count, np.packbits of the flags)
+        self._saturated: list[tuple[int, int, int, np.ndarray]] = []
+        self._n_saturated = 0
+        self._first_saturated = False  # state 0's flag (it has no step before it)
         self.n_audited = 0
         self._audited_after = 0  # audited states after the last full period's end
         # growth (continuous): judged states so far and running quantities
@@ -104,7 +108,18 @@ class EvidenceStream:
         ``sampling`` [W], ``jumps`` [W] (setpoint + P_ref), ``booked_J`` [J]."""
         m = len(V)
         k0 = self.n_rows
-        self._saturated.append(np.asarray(saturated, dtype=bool).copy())
+        flags = np.asarray(saturated, dtype=bool)
+        count = int(np.count_nonzero(flags))
+        if m:
+            self._saturated.append((k0, m, count, np.packbits(flags)))
+            if k0 == 0:
+                self._first_saturated = bool(flags[0])
+        self._n_saturated += count
+        # The late share of the run starts at int(n (1 - late)) for its final n >= k0 + m: the
+        # flags of states before int((k0 + m) (1 - late)) are never read again.
+        floor = int((k0 + m) * (1 - self.late))
+        while self._saturated and sum(self._saturated[0][:2]) <= floor:
+            self._saturated.pop(0)
         self.n_audited += int(np.count_nonzero(audited))
         if self._eighths is not None:
             a, b, c = self._eighths
@@ -177,15 +192,23 @@ class EvidenceStream:
     # -- results ------------------------------------------------------------------------
     def saturated_steps(self) -> int:
         """States after the first with a clamped joint."""
-        sat = np.concatenate(self._saturated) if self._saturated else np.zeros(0, bool)
-        return int(np.count_nonzero(sat[1:]))
+        return self._n_saturated - int(self._first_saturated)
+
+    def _saturated_from(self, start: int) -> int:
+        """States from ``start`` on with a clamped joint."""
+        total = 0
+        for k0, m, count, packed in self._saturated:
+            if k0 >= start:
+                total += count
+            elif k0 + m > start:  # the block the tail starts in
+                total += int(np.count_nonzero(np.unpackbits(packed, count=m)[start - k0 :]))
+        return total
 
     def limit_cycle(self, *, min_saturated: float, min_decay: float) -> LimitCycle:
         """As evidence.limit_cycle over the whole run (the module docstring: early ends)."""
         n = self.n_rows
-        sat = np.concatenate(self._saturated) if self._saturated else np.zeros(0, bool)
-        tail = sat[max(1, int(n * (1 - self.late))) :]
-        frac = float(np.mean(tail)) if tail.size else 0.0
+        start = max(1, int(n * (1 - self.late)))
+        frac = self._saturated_from(start) / (n - start) if n > start else 0.0
         if self._eighths is None or n != self.N:
             return LimitCycle(frac, float("nan"), False)
         lo_b, hi_b, lo_l, hi_l = self._swing
