@@ -11,6 +11,8 @@ MuJoCo warning, runaway joint speed) ends the run with status "diverged"; Ctrl-C
 from __future__ import annotations
 
 import json
+import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -311,7 +313,7 @@ def run(
         # Sampled mode runs with no callback installed: a foreign one would overwrite the hold.
         # The compiled backend's law is inside the model (an engine plugin): no callback.
         in_step = stepper.mode == "continuous" and setup.backend == "python"
-        with control_callback(setup.controller if in_step else None):
+        with control_callback(setup.controller if in_step else None), DeferredInterrupt() as ctrl_c:
             observe(0)
             t0 = time.perf_counter()
             k = 0
@@ -333,6 +335,7 @@ def run(
                 emit()
                 if progress is not None and steps % 100 == 0:
                     progress(steps, setup.n_steps)
+                ctrl_c.check()
                 k = steps
             if steps:
                 setup.controller.set_time((steps - 1) * h)  # as the per-step loop leaves it
@@ -351,6 +354,7 @@ def run(
                 emit()
                 if progress is not None and steps % 100 == 0:
                     progress(steps, setup.n_steps)
+                ctrl_c.check()
             wall = time.perf_counter() - t0
     except KeyboardInterrupt:
         status = "interrupted"
@@ -376,6 +380,46 @@ def run(
     if progress is not None:
         progress(steps, setup.n_steps)
     return RunResult(summary, run_dir, monitor, setup, series, verdict)
+
+
+class DeferredInterrupt:
+    """Ctrl-C (SIGINT) during the stepping loop ends the run at the next step or block
+    boundary, where every state stepped so far has been observed (`check` raises
+    KeyboardInterrupt there): the default handler would raise wherever the main thread is,
+    e.g. right after a C block returned, before its states were taken, leaving the data ahead
+    of the recorded steps. A second Ctrl-C interrupts at once. Installed only over Python's
+    default handler, in the main thread; elsewhere `check` never raises."""
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._installed = False
+
+    def __enter__(self) -> DeferredInterrupt:
+        if (
+            threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        ):
+            signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.pending:
+            raise KeyboardInterrupt
+        self.pending = True
+
+    def check(self) -> None:
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if self._installed:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            self._installed = False
+        if self.pending and exc_type is None:  # a Ctrl-C after the last check: not lost
+            self.pending = False
+            raise KeyboardInterrupt
 
 
 def monitor_for(setup: RunSetup, *, keep_series: bool) -> tuple[LyapunovForm, EnergyMonitor]:

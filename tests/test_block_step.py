@@ -160,3 +160,46 @@ def test_a_block_outside_its_capacity_is_refused() -> None:
     with pytest.raises(ValueError, match=r"1 \.\. 8"):
         _stepper(setup.scene.model).step(setup.scene.model, setup.data, 9)
     assert step_block.available()
+
+
+def test_a_real_ctrl_c_inside_a_block_ends_the_run_at_that_block(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGINT arriving while a C block steps (where a run spends nearly all of its time) is
+    acted on at the block's end, after its states are taken: the run equals one interrupted
+    there by the per-step loop, not one whose last recorded state is a later physical state."""
+    import os
+    import signal
+
+    calls = []
+    original = BlockStepper.step
+
+    def step_then_ctrl_c(self, model, data, n):
+        result = original(self, model, data, n)
+        calls.append(n)
+        if len(calls) == 3:  # as if the user pressed Ctrl-C during this block's C call
+            os.kill(os.getpid(), signal.SIGINT)
+        return result
+
+    monkeypatch.setattr(BlockStepper, "step", step_then_ctrl_c)
+    s = load_scenario("pp_transport", [COMPILED, "run.duration=3.0"])
+    sinks = lambda setup, d: make_recorder(setup, d, rerun="off", mcap=True)  # noqa: E731
+    a = run(s, out_dir=tmp_path / "a", step_blocks=True, sinks=sinks)
+    stop = sum(calls[:3])
+    assert len(calls) == 3 and a.summary["status"] == "interrupted"
+    assert a.summary["steps"] == stop == 1500 < a.setup.n_steps
+
+    class Interrupt:
+        """One Ctrl-C at step `stop` (progress is called again at the end of the run)."""
+
+        def __init__(self) -> None:
+            self.pressed = False
+
+        def __call__(self, step: int, total: int) -> None:
+            if step == stop and not self.pressed:
+                self.pressed = True
+                raise KeyboardInterrupt
+
+    b = run(s, out_dir=tmp_path / "b", step_blocks=False, sinks=sinks, progress=Interrupt())
+    _assert_same(a, b)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
