@@ -108,6 +108,29 @@ def test_a_killed_runs_file_streams_to_the_rows_read_run_recovers(recorded, tmp_
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_consumer_error_while_streaming_is_raised_not_taken_for_a_killed_run(
+    recorded,
+) -> None:
+    """stream_run reads up to a truncated record and stops there; an error of the consumer
+    itself (a bug in the report's data) must surface, not become an INCOMPLETE picture."""
+    from dualarm_sim.recording.mcap_read import stream_run
+
+    _, out = recorded
+
+    class Broken:
+        def open(self, header: RunHeader) -> None:
+            pass
+
+        def write_block(self, block: Block) -> None:
+            raise ValueError("the consumer's own bug")
+
+        def close(self, status: str) -> None:
+            pass
+
+    with pytest.raises(ValueError, match="the consumer's own bug"):
+        stream_run(out / "run.mcap", Broken(), block_rows=640)
+
+
 def _synthetic(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     t = np.cumsum(rng.integers(1, 5, n)).astype(np.int64) * 1000

@@ -284,6 +284,10 @@ class _NotARun(ValueError):
     """A file `stream_run` refuses (not a truncation to recover from)."""
 
 
+class _ConsumerFailed(Exception):
+    """The consumer's own error (its ``__cause__``), never taken for a killed run's tail."""
+
+
 def stream_run(
     path: str | Path, consumer: BlockConsumer, *, block_rows: int = 4096
 ) -> tuple[bool, str | None]:
@@ -299,7 +303,8 @@ def stream_run(
         (recovered: the file was incomplete, close status or None if the run never closed).
 
     Raises:
-        ValueError: not a dualarm_sim run, or per-step messages out of time order.
+        ValueError: not a dualarm_sim run, or per-step messages out of time order; and
+        whatever the consumer raises, as it raised it.
     """
     path = Path(path)
     total = path.stat().st_size
@@ -343,7 +348,10 @@ def stream_run(
             del times[:n], msgs[:n]
         last_t = int(t_ns[-1]) if n else last_t
         pose = np.empty((0, len(h.body_names), 7))
-        consumer.write_block(Block(t_ns, topics, np.empty(0, np.int64), pose))
+        try:
+            consumer.write_block(Block(t_ns, topics, np.empty(0, np.int64), pose))
+        except Exception as exc:
+            raise _ConsumerFailed() from exc
 
     def ready() -> int:
         """Rows every per-step topic has (0 until all their channels are known)."""
@@ -393,12 +401,17 @@ def stream_run(
                     on_record(record)
         except _NotARun:
             raise
+        except _ConsumerFailed as failed:
+            raise failed.__cause__ from None  # type: ignore[misc]
         except (McapError, struct.error, ValueError, RuntimeError):
             pass  # a truncated record: the file of a killed run, read up to here
     for topic in layout_topics():
         pending.setdefault(topic, ([], []))
         schema_of.setdefault(topic, -1)
-    flush(ready())
+    try:
+        flush(ready())
+    except _ConsumerFailed as failed:
+        raise failed.__cause__ from None  # type: ignore[misc]
     close = metadata.get(META_CLOSE)
     return not complete, close.get("status") if close else None
 
