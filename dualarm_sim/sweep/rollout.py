@@ -32,8 +32,9 @@ MuJoCo raised an error.
 
 Memory per group, bounded in run length: per point one MjData (~0.1 MB), the monitor's bounded
 window (~1 MB), and two chunks of records (chunk j + 1 is stepped while chunk j is read),
-each BUFFER_ROWS x (nsensordata + plugin state + nq + nv) float64 (~1.4 MB for the two UR5e
-scene); groups hold POINTS_PER_THREAD x threads points.
+each BUFFER_ROWS x (nsensordata + plugin state + nq + nv) float64 per point (~1.9 MB for the
+two UR5e scene: 412 + 30 + 12 + 12 numbers per step); groups hold POINTS_PER_THREAD x threads
+points (~15 MB of records for a group of four).
 """
 
 from __future__ import annotations

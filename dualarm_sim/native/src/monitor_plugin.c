@@ -297,10 +297,10 @@ static void monitor_compute(const mjModel* m, mjData* d, int instance, int capab
     P_samp += wq * (tau_cmd[j] - tau_law[j]);
     mjtNum total = tau_cmd[j] + d->qfrc_gravcomp[j];
     // NaN passes unclamped and counts as clamped, as np.clip and != do
-    mjtNum c = total < -limit[j] ? -limit[j] : (total > limit[j] ? limit[j] : total);
-    P_sat += wq * (c - total);
-    tau[j] = c;
-    saturated[j] = c != total;
+    mjtNum clamped = total < -limit[j] ? -limit[j] : (total > limit[j] ? limit[j] : total);
+    P_sat += wq * (clamped - total);
+    tau[j] = clamped;
+    saturated[j] = clamped != total;
   }
   mjtNum U_gravity = 0;
   for (int b = 0; b < m->nbody; b++) {
