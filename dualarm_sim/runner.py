@@ -134,19 +134,47 @@ def control_rows(
 def divergence(data: mujoco.MjData) -> str | None:
     """Why the state has diverged, or None: a MuJoCo warning (it would otherwise silently
     reset the state), a non-finite state, or a joint speed beyond QVEL_RUNAWAY (an unstable
-    wrist spins at ~2400 rad/s without ever producing NaN, MUJOCO_NOTES)."""
-    warnings = data.warning.number
-    if warnings.any():
+    wrist spins at ~2400 rad/s without ever producing NaN, MUJOCO_NOTES). The one rule: the C
+    block loop (native/src/step_block.c) and the sweep's rollout apply it to recorded states
+    and word it with `divergence_reason`."""
+    return divergence_reason(data.qpos, data.qvel, data.warning.number)
+
+
+def divergence_reason(
+    qpos: np.ndarray, qvel: np.ndarray, warnings: np.ndarray | None = None
+) -> str | None:
+    """`divergence` of a state given as qpos (nq,), qvel (nv,) and MuJoCo's warning counters
+    (mjNWARNING,), None = none raised."""
+    if warnings is not None and warnings.any():
         # (the enum's last member, mjNWARNING, is the count, not a warning)
         members = mujoco.mjtWarning.__members__.values()
         names = [w.name for w in members if int(w) < len(warnings) and warnings[int(w)]]
         return "MuJoCo warning: " + ", ".join(names)
-    speed = float(np.max(np.abs(data.qvel)))  # NaN if any velocity is NaN
-    if not (np.isfinite(speed) and np.isfinite(data.qpos.sum())):
+    speed = float(np.max(np.abs(qvel)))  # NaN if any velocity is NaN
+    if not (np.isfinite(speed) and np.isfinite(qpos.sum())):
         return "non-finite state"
     if speed > QVEL_RUNAWAY:
         return f"runaway joint speed > {QVEL_RUNAWAY} rad/s"
     return None
+
+
+def feed_statistics(
+    monitor: EnergyMonitor,
+    rows: range,
+    stats: AuditStatistics,
+    track: TrackingRecord | None,
+) -> None:
+    """Hand the monitor's final rows (`ready`'s) to the audit statistics and, on a load path,
+    the tracking record: what the runner and a rolled-out sweep point accumulate per block."""
+    if not len(rows):
+        return
+    sl = monitor.local(rows)
+    fields = {name: v[sl] for name, v in monitor.fields.items()}
+    stats.feed(fields, monitor.audited[sl], monitor.speed[sl], monitor.p[sl], monitor.saturated[sl])
+    if track is not None:  # moving targets: how the pair followed the load path
+        F_s, R = monitor.F_s[sl], monitor.R[sl]
+        internal = np.sum(F_s[:, :3] * R[:, 0, :, 2], axis=1)  # as /control
+        track.add(monitor.t[sl], monitor.p[sl, 0], R[:, 0], internal)
 
 
 def run(
@@ -247,17 +275,7 @@ def run(
 
     def emit() -> None:
         rows = monitor.ready()
-        if len(rows):
-            sl = monitor.local(rows)
-            fields = {name: v[sl] for name, v in monitor.fields.items()}
-            stats.feed(
-                fields, monitor.audited[sl], monitor.speed[sl], monitor.p[sl],
-                monitor.saturated[sl],
-            )  # fmt: skip
-            if track is not None:  # moving targets: how the pair followed the load path
-                F_s, R = monitor.F_s[sl], monitor.R[sl]
-                internal = np.sum(F_s[:, :3] * R[:, 0, :, 2], axis=1)  # as /control
-                track.add(monitor.t[sl], monitor.p[sl, 0], R[:, 0], internal)
+        feed_statistics(monitor, rows, stats, track)
         if recorder is not None and len(rows):
             topics = {
                 "/monitor": monitor.monitor_rows(rows),

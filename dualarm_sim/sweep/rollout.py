@@ -57,7 +57,15 @@ from dualarm_sim.monitor.tracking import TrackingRecord
 from dualarm_sim.monitor.verdict import audit_statistics
 from dualarm_sim.native.backend import CompiledStepper
 from dualarm_sim.native.monitor_mjcf import SensorLayout
-from dualarm_sim.runner import QVEL_RUNAWAY, conclude, monitor_for, run, sampling_of
+from dualarm_sim.runner import (
+    QVEL_RUNAWAY,
+    conclude,
+    divergence_reason,
+    feed_statistics,
+    monitor_for,
+    run,
+    sampling_of,
+)
 from dualarm_sim.scenario import Scenario
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # a Batch row: physics, inputs, warm start
@@ -195,7 +203,7 @@ class _Point:
         self.steps = k0 + m
         if stop < n:  # diverged at step k0 + stop: its pre-step row, no final state
             self.status, self.diverged_at = "diverged", self.steps * self.h
-            self.reason = _why(speed[stop], qpos[stop])
+            self.reason = divergence_reason(qpos[stop], qvel[stop])  # (warnings: re-run)
             self.q_final = qpos[stop].copy()
             self._hand_over(ps[stop])
             self.done = True
@@ -217,19 +225,7 @@ class _Point:
 
     def _emit(self) -> None:
         """The runner's ``emit`` without sinks: statistics and tracking of the final rows."""
-        monitor = self.monitor
-        rows = monitor.ready()
-        if not len(rows):
-            return
-        sl = monitor.local(rows)
-        fields = {name: v[sl] for name, v in monitor.fields.items()}
-        self.stats.feed(
-            fields, monitor.audited[sl], monitor.speed[sl], monitor.p[sl], monitor.saturated[sl]
-        )
-        if self.track is not None:
-            F_s, R = monitor.F_s[sl], monitor.R[sl]
-            internal = np.sum(F_s[:, :3] * R[:, 0, :, 2], axis=1)  # as runner.run's emit
-            self.track.add(monitor.t[sl], monitor.p[sl, 0], R[:, 0], internal)
+        feed_statistics(self.monitor, self.monitor.ready(), self.stats, self.track)
 
     def finish(self, data: mujoco.MjData | None, share: float) -> dict[str, Any]:
         """The summary after the last step; ``data``: the point's data after it (completed)."""
@@ -256,13 +252,6 @@ class _Point:
             track=self.track,
         )  # fmt: skip
         return summary
-
-
-def _why(speed: float, qpos: np.ndarray) -> str:
-    """`runner.divergence`'s reason for a state without MuJoCo warnings."""
-    if not (np.isfinite(speed) and np.isfinite(qpos.sum())):
-        return "non-finite state"
-    return f"runaway joint speed > {QVEL_RUNAWAY} rad/s"
 
 
 def _roll_out(setups: list[RunSetup], nthread: int) -> list[dict[str, Any] | None]:
