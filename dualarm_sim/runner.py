@@ -191,7 +191,8 @@ def run(
     """Run one scenario to its end (or divergence, or Ctrl-C) and write its run directory.
 
     ``sinks(setup, run_dir)`` returns a recorder (with ``append_block``, ``pose_due``,
-    ``append_pose``, ``close``; a `Recorder`) or None; rows reach it a block at a time.
+    ``poses_due``, ``append_pose``, ``close``; a `Recorder`) or None; rows reach it a block at
+    a time.
     ``progress(step, n_steps)`` is called every 100 steps.
     ``write_files=False``: no run directory (``run_dir`` is None, ``out_dir`` must be None),
     nothing is written but what ``sinks`` write; the result is in memory.
@@ -320,10 +321,10 @@ def run(
         assert feed is not None
         feed.observe_block(data, result.rows[:n], k)
         if recorder is not None:
-            for i in range(n):
-                t_ns = round((k + i + 1) * h * 1e9)
-                if recorder.pose_due(t_ns):
-                    recorder.append_pose(t_ns, _body_poses(feed.kinematics(result.qpos[i])))
+            # states k + 1 .. k + n on observe()'s grid (round: half to even, as np.rint)
+            t_ns = np.rint(np.arange(k + 1, k + n + 1) * h * 1e9).astype(np.int64)
+            for i in recorder.poses_due(t_ns):
+                recorder.append_pose(int(t_ns[i]), _body_poses(feed.kinematics(result.qpos[i])))
 
     t0 = time.perf_counter()
     wall = 0.0

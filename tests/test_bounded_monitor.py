@@ -57,6 +57,9 @@ class _Rows:
     def pose_due(self, t_ns: int) -> bool:
         return False
 
+    def poses_due(self, t_ns: np.ndarray) -> np.ndarray:
+        return np.zeros(0, dtype=np.intp)
+
     def append_pose(self, t_ns: int, pose: np.ndarray) -> None:
         raise AssertionError("no poses were asked for")
 

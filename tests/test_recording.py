@@ -200,6 +200,32 @@ def test_header_validates_and_is_frozen(header: RunHeader) -> None:
         header.topic_width("/nope")
 
 
+@pytest.mark.parametrize(("rate_hz", "dt_ns"), [(100.0, 1_000_000), (30.0, 250_000), (0.0, 1_000)])
+def test_poses_due_of_a_block_equal_pose_due_step_by_step(
+    header: RunHeader, rate_hz: float, dt_ns: int
+) -> None:
+    """The block form picks the same steps as asking `pose_due` before every step (a rate
+    that does not divide the step grid, and no poses at all, included), across blocks."""
+    pose = np.zeros((len(header.body_names), 7))
+
+    def recorder() -> Recorder:
+        return Recorder(header, [], block_steps=1000, tf_rate_hz=rate_hz, timestep=dt_ns * 1e-9)
+
+    t = np.arange(1, 3001, dtype=np.int64) * dt_ns + 7  # (off the pose grid by 7 ns)
+    step_by_step, by_block = recorder(), recorder()
+    want = []
+    for i, t_i in enumerate(t):
+        if step_by_step.pose_due(int(t_i)):
+            step_by_step.append_pose(int(t_i), pose)
+            want.append(i)
+    got = []
+    for lo in range(0, len(t), 337):
+        for i in by_block.poses_due(t[lo : lo + 337]):
+            by_block.append_pose(int(t[lo + i]), pose)
+            got.append(lo + int(i))
+    assert got == want and (len(want) > 10 or rate_hz == 0.0)
+
+
 def test_recorder_blocks_poses_and_errors(header: RunHeader) -> None:
     class Collect:
         def open(self, h: RunHeader) -> None:

@@ -5,7 +5,8 @@ consecutive steps (one slice per topic, what the runner hands over), `append` on
 `block_steps` steps the filled buffers become a `Block`, are handed to each sink's
 `write_block`, and fresh buffers are allocated (a sink may keep the block, e.g. to send it from
 a worker thread). Body poses are appended at the decimated rate `tf_rate_hz`; the runner asks
-`pose_due(t_ns)` each step and calls `append_pose` when it says so.
+`pose_due(t_ns)` each step (or `poses_due` once for a block of steps) and calls `append_pose`
+when it says so.
 """
 
 from __future__ import annotations
@@ -169,6 +170,17 @@ class Recorder:
     def pose_due(self, t_ns: int) -> bool:
         """True when a body-pose sample is due at simulation time `t_ns` [ns]."""
         return t_ns >= self._next_pose_ns
+
+    def poses_due(self, t_ns: np.ndarray) -> np.ndarray:
+        """Indices into the increasing times ``t_ns`` (n,) [ns] at which `pose_due` says True
+        when each due sample is appended in turn (no Python per time): the first at or after
+        the next pose time, then the first of every later pose period."""
+        t_ns = np.asarray(t_ns, dtype=np.int64)
+        if not self._tf_period_ns or not len(t_ns) or t_ns[-1] < self._next_pose_ns:
+            return np.zeros(0, dtype=np.intp)
+        i0 = int(np.argmax(t_ns >= self._next_pose_ns))
+        period = t_ns[i0:] // self._tf_period_ns
+        return i0 + np.flatnonzero(np.concatenate([[True], period[1:] != period[:-1]]))
 
     def append_pose(self, t_ns: int, pose: np.ndarray) -> None:
         """Record the world poses of the header's bodies at `t_ns` [ns].
