@@ -59,10 +59,7 @@ class InStepObserver:
         """After step k - 1 (k >= 1): sensordata holds state k - 1; state 0 waits for step 0."""
         self._data = data
         if k >= 1 and self.n_observed == k - 1:
-            self._buffer[self._n] = data.sensordata[self._rows]
-            self._n += 1
-            if self._n == len(self._buffer):
-                self._flush()
+            self.observe_block(data, data.sensordata[None, self._rows], k - 1)
 
     def observe_block(self, data: mujoco.MjData, rows: np.ndarray, k: int) -> None:
         """Rows (n, layout.dim) of states k .. k + n - 1, as n calls of `observe` after their steps
