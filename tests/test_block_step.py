@@ -10,7 +10,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-from mcap.reader import make_reader
+from test_compiled_monitor import _messages  # every MCAP message by topic, raw bytes
 
 from dualarm_sim.build import setup_run
 from dualarm_sim.monitor.in_step import BUFFER_ROWS
@@ -22,14 +22,6 @@ from dualarm_sim.scenario import load_scenario
 from dualarm_sim.sinks import make_recorder
 
 COMPILED = "controller.backend=compiled"
-
-
-def _messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
-    out: dict[str, list[tuple[int, bytes]]] = {}
-    with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages():
-            out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
-    return out
 
 
 def _pair(tmp_path: Path, name: str, *overrides: str, **kw):

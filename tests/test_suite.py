@@ -34,6 +34,19 @@ def rollout(env: control.Environment, actions: np.ndarray) -> list[dm_env.TimeSt
     return steps
 
 
+def _assert_identical(runs: list[list[dm_env.TimeStep]]) -> None:
+    """Every run's time steps equal the first's: step type, reward, discount, observation."""
+    for steps in runs[1:]:
+        for ref, ts in zip(runs[0], steps, strict=True):
+            assert (ts.step_type, ts.reward, ts.discount) == (
+                ref.step_type,
+                ref.reward,
+                ref.discount,
+            )
+            for name in ref.observation:
+                np.testing.assert_array_equal(ts.observation[name], ref.observation[name])
+
+
 class TestDmEnvContract(test_utils.EnvironmentTestMixin, unittest.TestCase):
     """dm_env's own interface checks; the sequence runs through two LAST -> FIRST cycles."""
 
@@ -83,15 +96,7 @@ def test_rollouts_with_equal_actions_are_bit_identical() -> None:
     kw = {"control_steps": 2, "overrides": overrides}
     env_a, env_b = suite.load("pf_force_step", **kw), suite.load("pf_force_step", **kw)
     runs = [rollout(env_a, actions), rollout(env_b, actions), rollout(env_a, actions)]  # + reset
-    for steps in runs[1:]:
-        for ref, ts in zip(runs[0], steps, strict=True):
-            assert (ts.step_type, ts.reward, ts.discount) == (
-                ref.step_type,
-                ref.reward,
-                ref.discount,
-            )
-            for name in ref.observation:
-                np.testing.assert_array_equal(ts.observation[name], ref.observation[name])
+    _assert_identical(runs)
 
 
 def test_pf_policy_reproduces_builtin_pf_sampled_run_exactly(tmp_path) -> None:
@@ -230,15 +235,7 @@ def test_reset_step_and_task_seed_determinism() -> None:
     b = suite.load("pp_hold", ["run.duration=0.02"], control_steps=2, random=7)
     assert a.task.random.randint(1 << 30) == b.task.random.randint(1 << 30)
     runs = [rollout(a, actions), rollout(b, actions), rollout(a, actions)]
-    for steps in runs[1:]:
-        for ref, ts in zip(runs[0], steps, strict=True):
-            assert (ts.step_type, ts.reward, ts.discount) == (
-                ref.step_type,
-                ref.reward,
-                ref.discount,
-            )
-            for name in ref.observation:
-                np.testing.assert_array_equal(ts.observation[name], ref.observation[name])
+    _assert_identical(runs)
 
 
 def test_dualarmenv_is_the_same_environment() -> None:

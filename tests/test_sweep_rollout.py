@@ -35,6 +35,13 @@ def _limited_arm(tmp: Path) -> Path:
     return arm
 
 
+def _at_the_limit(tmp: Path, *overrides: str):
+    """pp_hold whose follower's wrist 3 is driven into its limit within 0.6 s."""
+    follower = f"model.follower_arm={_limited_arm(tmp)}"
+    spin = "initial.follower_qvel=[0,0,0,0,0,4]"
+    return load_scenario("pp_hold", [COMPILED, follower, "run.duration=0.6", spin, *overrides])
+
+
 def _compare(scenarios: list, monkeypatch: pytest.MonkeyPatch, expect_runner: list[str]) -> list:
     """Roll the scenarios out on 2 threads; each summary must equal runner.run's (all keys but
     wall_time_s, as JSON text: exact, NaN included). Returns the rolled-out summaries."""
@@ -66,15 +73,7 @@ def test_rollout_summaries_equal_runs_one_by_one(
         load_scenario(
             "pp_hold", [COMPILED, "run.duration=1.0", "testing.joint_power_injection=50"]
         ),
-        load_scenario(
-            "pp_hold",
-            [
-                COMPILED,
-                f"model.follower_arm={_limited_arm(tmp_path)}",
-                "run.duration=0.6",
-                "initial.follower_qvel=[0,0,0,0,0,4]",
-            ],
-        ),
+        _at_the_limit(tmp_path),
         load_scenario("pp_hold", [COMPILED, "run.duration=0.1", "model.joint_frictionloss=0.2"]),
     ]
     got = _compare(scenarios, monkeypatch, expect_runner=["pp_hold"])
@@ -112,16 +111,7 @@ def test_rollout_of_sampled_points_equals_runs_one_by_one(
     scenarios = [
         load_scenario("sampled_delay", [COMPILED, "run.duration=0.3"]),
         load_scenario("realistic_sensor", [COMPILED, "run.duration=0.1"]),
-        load_scenario(
-            "pp_hold",
-            [
-                COMPILED,
-                f"model.follower_arm={_limited_arm(tmp_path)}",
-                "run.duration=0.6",
-                "initial.follower_qvel=[0,0,0,0,0,4]",
-                'controller.mode="sampled"',
-            ],
-        ),
+        _at_the_limit(tmp_path, 'controller.mode="sampled"'),
     ]
     got = _compare(scenarios, monkeypatch, expect_runner=[])
     assert all(g["mode"] == "sampled" for g in got)
